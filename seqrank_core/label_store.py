@@ -7,8 +7,8 @@ One SQLite file (WAL journal, ``synchronous=FULL``: a commit is on disk when it 
   segment ids, the defender's side, the label as submitted, source, wall time). ``query_id`` is
   UNIQUE, so the same answer can never be stored twice;
 - ``segments``: every segment an answer or the pending query refers to, all arrays included
-  (observations, actions, true rewards, ``n_absorbing``; the node's display extras, next
-  observation and joint positions, when it has them);
+  (observations, actions, true rewards, ``n_absorbing``; the segment's display columns, next
+  observation and joint positions, when the replay was fed them);
 - ``state``: what replaying the answers does not rebuild (``PreferenceCollector.session_state``:
   next query and segment ids, the schedule clock, the pending query) and the random stream;
 - ``reward_model``: the latest model's bytes (``RewardModel.to_bytes``) and version;
@@ -46,7 +46,6 @@ from seqrank_core.segments import Label, Segment
 __all__ = [
     "SCHEMA_VERSION",
     "ConfigMismatchError",
-    "Extras",
     "LabelStore",
     "LabelStoreError",
     "StoredAnswer",
@@ -58,9 +57,6 @@ SCHEMA_VERSION = 1
 APPLICATION_ID = 0x5351524B
 #: Collector settings a resumed store must share: the answers were collected under them.
 _MUST_MATCH = ("method",)
-
-#: ``extras(segment) -> (next_observation, joint_positions)``, either None when unknown.
-Extras = Callable[[Segment], tuple]
 
 _SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -326,8 +322,7 @@ class LabelStore:
         return collector, changed
 
     # ------------------------------------------------------------------ writing
-    def submit(self, collector: PreferenceCollector, query_id: int, label: int, source: str = "",
-               extras: Extras | None = None) -> SubmitResult:
+    def submit(self, collector: PreferenceCollector, query_id: int, label: int, source: str = "") -> SubmitResult:
         """``collector.submit`` that acknowledges an answer only once it is on disk.
 
         The answer, both its segments and the collector's new state go in one transaction; if
@@ -338,7 +333,7 @@ class LabelStore:
         def write(record: AnswerRecord) -> None:
             assert pending is not None and pending.query_id == record.query_id
             self._write(f"store the answer to query {record.query_id}", lambda c: (
-                self._put_segments(c, (pending.left, pending.right), extras),
+                self._put_segments(c, (pending.left, pending.right)),
                 c.execute("INSERT INTO answers (query_id, session, left_id, right_id, defender_id, "
                           "challenger_id, defender_side, label, source, wall_time) "
                           "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -349,7 +344,7 @@ class LabelStore:
 
         return collector.submit(query_id, label, source, before_accept=write)
 
-    def get_query(self, collector: PreferenceCollector, extras: Extras | None = None) -> Query | None:
+    def get_query(self, collector: PreferenceCollector) -> Query | None:
         """``collector.get_query``, storing a newly created query before it is returned.
 
         Raises :class:`LabelStoreError` when it cannot be stored; the query stays pending in
@@ -358,7 +353,7 @@ class LabelStore:
         query = collector.get_query()
         if query is not None and query.query_id != self._stored_pending:
             self._write(f"store the pending query {query.query_id}", lambda c: (
-                self._put_segments(c, (query.left, query.right), extras),
+                self._put_segments(c, (query.left, query.right)),
                 self._put_state(c, collector)))
             self._stored_pending = query.query_id
         return query
@@ -375,10 +370,9 @@ class LabelStore:
              None if rep is None else json.dumps(asdict(rep)), int(trained_sessions), time.time())),
             self._put_state(c, collector)))
 
-    def _put_segments(self, conn: sqlite3.Connection, segments: tuple[Segment, ...],
-                      extras: Extras | None) -> None:
+    def _put_segments(self, conn: sqlite3.Connection, segments: tuple[Segment, ...]) -> None:
         for seg in segments:
-            next_obs, joints = extras(seg) if extras is not None else (None, None)
+            next_obs, joints = seg.next_observation, seg.joint_positions
             obs = np.asarray(seg.observations)
             conn.execute(
                 "INSERT OR IGNORE INTO segments VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -445,12 +439,13 @@ class LabelStore:
         return (int(rows[0][0]), bytes(rows[0][1]), int(rows[0][2])) if rows else None
 
     def _segment(self, row: tuple) -> Segment:
-        sid, episode, start, length, obs_dim, n_abs, obs, actions, rewards = row[:9]
+        sid, episode, start, length, obs_dim, n_abs, obs, actions, rewards, next_obs, joints = row[:11]
         try:
             n_rewards = len(rewards) // 4
             return Segment(int(sid), int(episode), int(start), _array(obs, "<f4", (length, obs_dim)),
                            _array(actions, "<i8", (length,)), _array(rewards, "<f4", (n_rewards,)),
-                           int(n_abs))
+                           int(n_abs), _array(next_obs, "<f4", (obs_dim,)),
+                           _array(joints, "<f4", (length, 6)))
         except ValueError as exc:
             raise LabelStoreError(f"segment {sid} in {self.path} is damaged: {exc}") from exc
 

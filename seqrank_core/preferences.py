@@ -221,10 +221,12 @@ class PreferenceCollector:
 
     # ------------------------------------------------------------------ feeding
     def add_transition(
-        self, episode: int, step: int, obs: np.ndarray, action: int, true_reward: float | None
+        self, episode: int, step: int, obs: np.ndarray, action: int, true_reward: float | None,
+        next_obs: np.ndarray | None = None, joints: np.ndarray | None = None,
     ) -> None:
-        """Feed one step to the segment replay."""
-        self.replay.add_transition(episode, step, obs, action, true_reward)
+        """Feed one step to the segment replay (``next_obs`` and ``joints``: its optional
+        display columns, ``SegmentReplay.add_transition``)."""
+        self.replay.add_transition(episode, step, obs, action, true_reward, next_obs, joints)
         self._steps_fed += 1
 
     def end_episode(self, episode: int, terminated: bool, final_obs: np.ndarray | None = None) -> None:

@@ -50,6 +50,12 @@ class Segment:
     actions: np.ndarray  #: int64[H], heading bins in 0..n_actions-1
     true_rewards: np.ndarray  #: float32[H]; length 0 where the scene does not know them
     n_absorbing: int = 0  #: trailing steps that are the absorbing terminal state (padding)
+    #: Display column (optional): float32[obs_dim], the state after the last step, for the
+    #: console's clips; None when the replay was not fed it.
+    next_observation: np.ndarray | None = None
+    #: Display column (optional): float32[H, 6], the arm's joints at each step (absorbing steps
+    #: repeat the last real one: the arm no longer moves there); None when not fed.
+    joint_positions: np.ndarray | None = None
 
     @property
     def length(self) -> int:
@@ -85,6 +91,8 @@ class Segment:
             "actions": self.actions.tolist(),
             "true_rewards": self.true_rewards.tolist(),
             "n_absorbing": self.n_absorbing,
+            **({} if self.next_observation is None else {"next_observation": self.next_observation.tolist()}),
+            **({} if self.joint_positions is None else {"joint_positions": self.joint_positions.tolist()}),
         }
 
     @classmethod
@@ -101,6 +109,10 @@ class Segment:
             actions=np.asarray(d["actions"], dtype=np.int64),
             true_rewards=np.asarray(d["true_rewards"], dtype=np.float32),
             n_absorbing=int(d.get("n_absorbing", 0)),
+            next_observation=None if d.get("next_observation") is None
+            else np.asarray(d["next_observation"], dtype=np.float32),
+            joint_positions=None if d.get("joint_positions") is None
+            else np.asarray(d["joint_positions"], dtype=np.float32).reshape(len(d["actions"]), -1),
         )
 
 
@@ -145,12 +157,14 @@ class SegmentConfig:
 class _Episode:
     """Growing per-episode arrays (lists until read)."""
 
-    __slots__ = ("obs", "actions", "rewards", "next_step", "closed", "terminal_obs")
+    __slots__ = ("obs", "actions", "rewards", "next_obs", "joints", "next_step", "closed", "terminal_obs")
 
     def __init__(self) -> None:
         self.obs: list[np.ndarray] = []
         self.actions: list[int] = []
         self.rewards: list[float] = []
+        self.next_obs: list[np.ndarray | None] = []  #: display column (None where not fed)
+        self.joints: list[np.ndarray | None] = []  #: display column (None where not fed)
         self.next_step = 0
         self.closed = False  #: end_episode was called
         self.terminal_obs: np.ndarray | None = None  #: set when it terminated (absorbing state)
@@ -178,12 +192,23 @@ class SegmentReplay:
 
     # ----------------------------------------------------------------- feeding
     def add_transition(
-        self, episode: int, step: int, obs: np.ndarray, action: int, true_reward: float | None
+        self, episode: int, step: int, obs: np.ndarray, action: int, true_reward: float | None,
+        next_obs: np.ndarray | None = None, joints: np.ndarray | None = None,
     ) -> None:
-        """Append one step. ``true_reward`` None (real arm) makes segments carry no rewards."""
+        """Append one step. ``true_reward`` None (real arm) makes segments carry no rewards.
+
+        ``next_obs`` (the state after the step) and ``joints`` (the arm's 6 joint positions at
+        it) are optional display columns: a segment whose every real step has them carries
+        them (``Segment.next_observation``, ``Segment.joint_positions``) for the console."""
         obs_arr = np.asarray(obs, dtype=np.float32).reshape(-1)
         if obs_arr.shape[0] != self.obs_dim:
             raise ValueError(f"obs has {obs_arr.shape[0]} entries, expected obs_dim={self.obs_dim}")
+        next_arr = None if next_obs is None else np.asarray(next_obs, dtype=np.float32).reshape(-1)
+        if next_arr is not None and next_arr.shape[0] != self.obs_dim:
+            raise ValueError(f"next_obs has {next_arr.shape[0]} entries, expected obs_dim={self.obs_dim}")
+        joint_arr = None if joints is None else np.asarray(joints, dtype=np.float32).reshape(-1)
+        if joint_arr is not None and (joint_arr.shape[0] != 6 or not np.isfinite(joint_arr).all()):
+            joint_arr = None  # unknown joints (a NaN row, or not 6 of them): no clip column
         if not 0 <= int(action) < self.n_actions:
             raise ValueError(f"action {action} outside 0..{self.n_actions - 1}")
         ep = self._episodes.get(episode)
@@ -200,6 +225,8 @@ class SegmentReplay:
             self._episodes[episode] = ep
         ep.obs.append(obs_arr)
         ep.actions.append(int(action))
+        ep.next_obs.append(next_arr)
+        ep.joints.append(joint_arr)
         if true_reward is None:
             self._has_rewards = False
             ep.rewards.append(float("nan"))
@@ -315,9 +342,27 @@ class SegmentReplay:
             actions=np.asarray(ep.actions[start : start + h] + [0] * pad, dtype=np.int64),
             true_rewards=rewards,
             n_absorbing=pad,
+            **self._display(ep, start, h, pad),
         )
         self._next_segment_id += 1
         return seg
+
+    @staticmethod
+    def _display(ep: _Episode, start: int, h: int, pad: int) -> dict[str, np.ndarray | None]:
+        """The display columns of a window, each None unless every real step has it."""
+        real = h - pad
+        next_obs = ep.next_obs[start : start + real]
+        joints = ep.joints[start : start + real]
+        out: dict[str, np.ndarray | None] = {"next_observation": None, "joint_positions": None}
+        if real < 1:
+            return out
+        if pad:  # the state after a terminated episode's last step is its absorbing state
+            out["next_observation"] = ep.terminal_obs
+        elif next_obs[-1] is not None:
+            out["next_observation"] = next_obs[-1]
+        if all(j is not None for j in joints):
+            out["joint_positions"] = np.stack(joints + [joints[-1]] * pad).astype(np.float32, copy=False)
+        return out
 
     # ----------------------------------------------------------------- state
     @property

@@ -28,7 +28,7 @@ import numpy as np
 
 from seqrank_core.segments import Label, Segment
 
-__all__ = ["TEACHERS", "ScriptedTeacher", "TeacherConfig", "make_teacher"]
+__all__ = ["TEACHERS", "RecentReturns", "ScriptedTeacher", "TeacherConfig", "make_teacher"]
 
 
 @dataclass(frozen=True)
@@ -156,3 +156,30 @@ def make_teacher(name: str, **params: float) -> ScriptedTeacher:
     if margin is not None:
         teacher.set_margin(float(margin))
     return teacher
+
+
+class RecentReturns:
+    """B-Pref's margin input: the mean true return of the last ``n`` training episodes.
+
+    The in-process trainer and the teacher node (from /policy/episode) keep one each and apply
+    it before every answer, so both transports set the skip and equal thresholds alike."""
+
+    def __init__(self, n: int = 10) -> None:
+        from collections import deque
+
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        self._returns: deque[float] = deque(maxlen=n)
+
+    def add(self, episode_return: float) -> None:
+        """One finished training episode's true return."""
+        self._returns.append(float(episode_return))
+
+    def __len__(self) -> int:
+        return len(self._returns)
+
+    def apply(self, teacher: ScriptedTeacher, segment_length: int, max_episode_steps: int) -> None:
+        """Set ``teacher``'s margin from the recent returns (unchanged while there are none)."""
+        if self._returns:
+            teacher.update_margin(float(np.mean(self._returns)), segment_length, max_episode_steps)
+

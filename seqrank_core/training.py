@@ -1,18 +1,22 @@
 """The in-process RLHF loop behind ``seqrank train``: env, DQN, SeqRank sessions, reward model.
 
-One loop, read top to bottom in :func:`train`:
+One loop, read top to bottom in :func:`train`, over the same two core objects the ROS nodes
+drive (``seqrank_core.learner.ActingLearner`` in the policy node,
+``seqrank_core.preference_service.PreferenceService`` in the preference node), called in the
+order the nodes call them:
 
-1. act epsilon-greedily, step the env, store ``(s, a, s', done)`` and the true reward in the DQN
-   replay, and feed the step to the :class:`~seqrank_core.preferences.PreferenceCollector`;
-2. every ``feedback_interval`` steps (from ``feedback_start``, until ``feedback_budget`` answers)
-   run a session: the scripted teacher answers ``answers_per_session`` queries; the collector
-   augments the answers into pairs (pairwise / sequential / root) and trains the reward model;
-3. on each new reward-model version, relabel the whole replay with ``r_hat(s, a)`` (PEBBLE),
-   divided by its std over the replay (the zero is kept: the segments of terminated episodes
-   are padded with the absorbing state, whose reward is 0, so r_hat's zero means "as good as
-   having ended the episode", which is what the DQN's terminal bootstrap of 0 assumes);
-4. one DQN gradient step per ``train_frequency`` steps, evaluations of the greedy policy on fixed
-   start states, checkpoints, and at the end ``metrics.json`` and ``learning_curve.png``.
+1. the learner acts epsilon-greedily, the env pushes, the learner stores ``(s, a, s', done)``
+   with its training reward and takes a DQN step when its rule allows;
+2. the step reaches the preference service (as ``/policy/transition`` does), which holds the
+   session schedule: the first session after ``feedback_start`` transitions, one every
+   ``feedback_interval``, until ``feedback_budget`` answers;
+3. the scripted teacher answers every query the service offers (as the teacher node does); the
+   service augments the answers into pairs (pairwise / sequential / root) and trains the reward
+   model after each session;
+4. a new reward model relabels the learner's whole replay (PEBBLE, normalised: see
+   ``seqrank_core.learner``), as ``/reward_model`` does in the policy node;
+5. evaluations of the greedy policy on fixed start states, checkpoints, and at the end
+   ``metrics.json`` and ``learning_curve.png``.
 
 ``reward="true"`` is the oracle baseline: the DQN trains on the env's true reward and no feedback
 is asked. ``init`` fine-tunes a pre-trained DQN with a fresh reward model, as the paper does for
@@ -35,11 +39,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from seqrank_core.checkpoint import atomic_torch_save
 from seqrank_core.dqn import DQNAgent, DQNConfig, read_dqn_state
-from seqrank_core.preferences import CollectorConfig, PreferenceCollector, Status
+from seqrank_core.learner import REWARD_NORMALIZATIONS, REWARD_SOURCES, ActingLearner, LearnerConfig
+from seqrank_core.preference_service import PreferenceService
+from seqrank_core.preferences import CollectorConfig, PreferenceCollector
 from seqrank_core.reward_model import RewardModelConfig
 from seqrank_core.segments import SegmentConfig
-from seqrank_core.teachers import TEACHERS, ScriptedTeacher, TeacherConfig, make_teacher
+from seqrank_core.teachers import TEACHERS, RecentReturns, TeacherConfig, make_teacher
 
 __all__ = ["TrainConfig", "EnvFactory", "train", "evaluate", "eval_base_seed", "load_checkpoint", "reward_accuracy", "write_learning_curve"]
 
@@ -47,8 +54,6 @@ EnvFactory = Callable[..., Any]
 """``env_factory(profile=str, seed=int) -> gymnasium.Env`` with ``Discrete`` actions and
 ``info["true_reward"]``, ``info["success"]`` (``sim.make_env`` is the real one)."""
 
-REWARD_SOURCES = ("true", "learned")
-REWARD_NORMALIZATIONS = ("none", "scale", "standardize")
 METHODS = ("pairwise", "sequential", "root")
 
 
@@ -171,11 +176,21 @@ class TrainConfig:
         """The named preset with the overrides applied."""
         return dataclasses.replace(TEACHERS[self.teacher], **self.teacher_overrides())
 
+    def learner_config(self) -> LearnerConfig:
+        """The acting learner's config for this run."""
+        return LearnerConfig(mode="train", reward_source=self.reward,
+                             reward_normalization=self.reward_normalization, total_steps=self.steps)
+
     def collector_config(self) -> CollectorConfig:
-        """The preference collector's config for this run."""
+        """The preference collector's config for this run: the session schedule (first session
+        after ``feedback_start`` transitions, one every ``feedback_interval``, until
+        ``feedback_budget`` answers) is the collector's, as in the preference node."""
         return CollectorConfig(
             method=self.method,
             answers_per_update=self.answers_per_session,
+            feedback_start=self.feedback_start,
+            session_interval=self.feedback_interval,
+            feedback_budget=self.feedback_budget,
             carry_ranking=self.carry_ranking,
             holdout_fraction=self.holdout_fraction,
             reward_seed=self.seed,
@@ -196,36 +211,6 @@ class TrainConfig:
         d["dqn"] = DQNConfig(**d.get("dqn", {}))
         d["reward_model"] = RewardModelConfig(**d.get("reward_model", {}))
         return cls(**d)
-
-
-class _LearnedReward:
-    """The DQN's view of the reward model: r_hat(s, a), normalised (``reward_normalization``)
-    with replay statistics frozen at the last relabelling."""
-
-    def __init__(self, collector: PreferenceCollector, normalization: str) -> None:
-        self.collector = collector
-        self.normalization = normalization
-        self.mean, self.std = 0.0, 1.0
-
-    def __call__(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        raw = self.collector.reward_fn(obs, actions)
-        return ((raw - self.mean) / self.std).astype(np.float32)
-
-    def relabel(self, agent: DQNAgent) -> dict[str, float]:
-        """PEBBLE relabelling of the whole replay; refits the normalisation first."""
-        self.mean, self.std = 0.0, 1.0
-        agent.relabel(self.collector.reward_fn)
-        buf = agent.buffer
-        raw = buf.rewards[: len(buf)].copy()
-        if self.normalization != "none" and len(buf) > 1:
-            self.mean = float(raw.mean()) if self.normalization == "standardize" else 0.0
-            self.std = max(float(raw.std()), 1e-6)
-            buf.rewards[: len(buf)] = (raw - self.mean) / self.std
-        true = buf.true_rewards[: len(buf)]
-        known = np.isfinite(true)
-        corr = float(np.corrcoef(raw[known], true[known])[0, 1]) if known.sum() > 2 and raw.std() > 0 else math.nan
-        return {"reward_mean": self.mean, "reward_std": self.std,
-                "reward_raw_mean": float(raw.mean()) if len(buf) else math.nan, "reward_true_correlation": corr}
 
 
 def eval_base_seed(seed: int) -> int:
@@ -250,21 +235,6 @@ def evaluate(agent: DQNAgent, env: Any, episodes: int, base_seed: int) -> dict[s
         lengths.append(length)
     return {"success_rate": wins / episodes, "mean_true_return": float(np.mean(returns)),
             "mean_length": float(np.mean(lengths))}
-
-
-def _feedback_session(collector: PreferenceCollector, teacher: ScriptedTeacher, n_answers: int,
-                      config: TrainConfig, rng: np.random.Generator) -> Status:
-    """The scripted teacher answers up to ``n_answers`` queries (fewer while the replay holds no
-    segment of length H); the collector trains the reward model once a session is complete."""
-    margin = collector.replay.mean_episode_return()
-    if math.isfinite(margin):  # B-Pref: skip/equal thresholds scale with the recent returns
-        teacher.update_margin(margin, config.segment_length, config.max_episode_steps)
-    for _ in range(n_answers):
-        result = collector.answer_with(teacher, rng)
-        if result is None:
-            break
-        assert result.accepted, result.message  # the trainer only answers the pending query
-    return collector.status()
 
 
 def reward_accuracy(collector: PreferenceCollector, rng: np.random.Generator, n_pairs: int = 2_000) -> float:
@@ -315,9 +285,7 @@ def _save_checkpoint(path: Path, agent: DQNAgent, collector: PreferenceCollector
         "reward_model_version": collector.reward_model_version if collector else 0,
         "metrics": json.dumps(_json_safe(metrics)),
     }
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
+    atomic_torch_save(state, path)
 
 
 def _load_init(agent_config: DQNConfig, path: str) -> tuple[dict[str, Any], DQNConfig]:
@@ -383,8 +351,12 @@ def write_learning_curve(metrics: dict[str, Any], path: str | Path) -> None:
     plt.close(fig)
 
 
-def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: bool = True) -> dict[str, Any]:
-    """Run the RLHF loop (module docstring); returns the metrics also written to metrics.json."""
+def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: bool = True,
+          on_step: Callable[[int, ActingLearner, PreferenceService | None], None] | None = None) -> dict[str, Any]:
+    """Run the RLHF loop (module docstring); returns the metrics also written to metrics.json.
+
+    ``on_step(step, learner, service)`` is called after every step (tests and tools observe the
+    loop's decisions with it)."""
     if env_factory is None:
         from sim import make_env as env_factory  # lazy: the core does not need MuJoCo to import
     from tqdm import tqdm
@@ -403,22 +375,20 @@ def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: 
     dqn_config, init_state = config.dqn, None
     if config.init:
         init_state, dqn_config = _load_init(dqn_config, config.init)
-    agent = DQNAgent(obs_dim, n_actions, dqn_config, rng=agent_rng)
+    learner = ActingLearner(obs_dim, n_actions, config.learner_config(), dqn_config, rng=agent_rng)
+    agent = learner.agent
     if init_state is not None:
-        # Fresh Adam state: the old moments and learning rate belong to the pre-training run.
-        agent.load_state_dict(init_state, load_replay=config.init_replay, load_optimizer=False)
+        learner.start_from(init_state, load_replay=config.init_replay)
 
     learned = config.reward == "learned"
-    collector = teacher = learned_reward = None
+    service = teacher = None
+    returns = RecentReturns(10)
     if learned:
         # A new collector means a freshly initialised reward model, also when fine-tuning (paper).
-        collector = PreferenceCollector(obs_dim, n_actions, config.collector_config(), rng=collector_rng)
+        # In memory: a run's answers live in its checkpoint, not in a label store.
+        service = PreferenceService(obs_dim, n_actions, config.collector_config(), collector_rng)
         teacher = make_teacher(config.teacher, **config.teacher_overrides())
-        learned_reward = _LearnedReward(collector, config.reward_normalization)
-        if len(agent.buffer):
-            agent.buffer.rewards[: len(agent.buffer)] = 0.0  # no reward model yet
-    elif len(agent.buffer):
-        agent.buffer.use_true_rewards()
+    collector = service.collector if service else None
 
     metrics: dict[str, Any] = {
         "config": config.to_dict(), "obs_dim": obs_dim, "n_actions": n_actions,
@@ -428,7 +398,7 @@ def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: 
     }
     timing = metrics["timing"] = {"env_s": 0.0, "dqn_s": 0.0, "feedback_s": 0.0, "eval_s": 0.0}
     recent = deque(maxlen=config.success_window)
-    rm_version, answers, pairs, heldout = 0, 0, 0, math.nan
+    answers, pairs, heldout = 0, 0, math.nan
     episode, ep_step, ep_return = 0, 0, 0.0
     start = time.perf_counter()
     obs, _ = env.reset(seed=config.seed)
@@ -436,54 +406,55 @@ def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: 
                desc=f"train {config.reward}/{config.method}")
 
     for step in range(1, config.steps + 1):
-        # 1. act and store.
+        # 1. act, push, store, learn (the learner's own rule for when the DQN may learn).
         t0 = time.perf_counter()
-        action = agent.act(obs, agent.epsilon(step - 1, config.steps))
+        action = learner.act(obs)
         next_obs, _, terminated, truncated, info = env.step(action)
         t1 = time.perf_counter()
         true_reward = float(info["true_reward"])
-        reward = true_reward
-        if learned:
-            collector.add_transition(episode, ep_step, obs, action, true_reward)
-            reward = float(learned_reward(obs[None], np.array([action]))[0])
-        agent.buffer.add(obs, action, next_obs, terminated, true_reward=true_reward, reward=reward)
+        learner.observe(obs, action, next_obs, terminated, true_reward)
+        t2 = time.perf_counter()
         ep_step, ep_return = ep_step + 1, ep_return + true_reward
+        # 2. the step reaches the preference service, as /policy/transition does.
+        if learned:
+            service.add_transition(episode, ep_step - 1, obs, action, true_reward, next_obs=next_obs,
+                                   terminated=terminated, truncated=truncated)
         obs = next_obs
         if terminated or truncated:
-            if learned:
-                collector.end_episode(episode, terminated, next_obs)
+            returns.add(ep_return)
             recent.append(bool(info["success"]))
             for key, value in (("step", step), ("success", bool(info["success"])), ("true_return", ep_return),
                                ("length", ep_step), ("answers", answers), ("pairs", pairs),
-                               ("reward_model_version", rm_version), ("reward_heldout_accuracy", heldout)):
+                               ("reward_model_version", learner.reward_model_version),
+                               ("reward_heldout_accuracy", heldout)):
                 metrics["episodes"][key].append(value)
             episode, ep_step, ep_return = episode + 1, 0, 0.0
             obs, _ = env.reset()
             bar.set_postfix(success=f"{np.mean(recent):.2f}", answers=answers, pairs=pairs, refresh=False)
 
-        # 2. feedback session and 3. relabelling.
-        t2 = time.perf_counter()
-        if (learned and answers < config.feedback_budget and step >= config.feedback_start
-                and (step - config.feedback_start) % config.feedback_interval == 0):
-            n_answers = min(config.answers_per_session, config.feedback_budget - answers)
-            status = _feedback_session(collector, teacher, n_answers, config, teacher_rng)
-            answers, pairs = status.feedback_count, status.pair_count
-            if status.reward_model_version != rm_version:
-                rm_version, heldout = status.reward_model_version, status.heldout_accuracy
-                update = learned_reward.relabel(agent)
+        # 3. the teacher answers every query the service's schedule offers now; 4. a new
+        # reward model relabels the replay, as /reward_model does in the policy node.
+        if learned:
+            while True:
+                returns.apply(teacher, config.segment_length, config.max_episode_steps)
+                result = service.answer_with(teacher, teacher_rng)
+                if result is None:
+                    break
+                assert result.accepted, result.message  # the trainer only answers the pending query
+            if service.reward_model_version != learner.reward_model_version:
+                status = service.status()
+                answers, pairs, heldout = status.feedback_count, status.pair_count, status.heldout_accuracy
+                update = learner.set_reward_model(service.reward_model, service.reward_model_version)
                 metrics["reward_updates"].append({
-                    "step": step, "version": rm_version, "answers": answers, "pairs": pairs,
+                    "step": step, "version": learner.reward_model_version, "answers": answers, "pairs": pairs,
                     "train_accuracy": status.train_accuracy, "heldout_accuracy": heldout, **update})
-            bar.set_postfix(success=f"{np.mean(recent) if recent else 0:.2f}", answers=answers, pairs=pairs,
-                            refresh=False)
-
-        # 4. learn: no gradient step on an untrained reward model's noise (nor on a pre-trained
-        # policy before its first reward model exists).
-        t3 = time.perf_counter()
-        if (step > agent.config.learning_starts and step % agent.config.train_frequency == 0
-                and (not learned or rm_version > 0)):
-            agent.update()
+                bar.set_postfix(success=f"{np.mean(recent) if recent else 0:.2f}", answers=answers,
+                                pairs=pairs, refresh=False)
+            elif service.collector.feedback_count != answers:
+                answers, pairs = service.collector.feedback_count, service.collector.pair_count
         t4 = time.perf_counter()
+        if on_step is not None:
+            on_step(step, learner, service)
         if config.eval_interval and step % config.eval_interval == 0 and step < config.steps:
             metrics["evaluations"].append(
                 {"step": step, **evaluate(agent, eval_env, config.eval_episodes, eval_seed)})
@@ -491,8 +462,8 @@ def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: 
             _save_checkpoint(out / "checkpoints" / f"step_{step:06d}.pt", agent, collector, config, step, metrics)
         t5 = time.perf_counter()
         timing["env_s"] += t1 - t0
-        timing["feedback_s"] += t3 - t2
-        timing["dqn_s"] += (t2 - t1) + (t4 - t3)
+        timing["dqn_s"] += t2 - t1
+        timing["feedback_s"] += t4 - t2
         timing["eval_s"] += t5 - t4
         bar.update(1)
     bar.close()
@@ -502,7 +473,7 @@ def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: 
     metrics["evaluations"].append({"step": config.steps, **final})
     timing["eval_s"] += time.perf_counter() - t0
     timing["total_s"] = time.perf_counter() - start
-    status = collector.status() if collector else None
+    status = service.status() if service else None
     metrics["summary"] = {
         "steps": config.steps, "episodes": episode, "wall_time_s": timing["total_s"],
         "final_success_rate": final["success_rate"], "final_mean_true_return": final["mean_true_return"],
@@ -510,8 +481,9 @@ def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: 
         "reward_accuracy": reward_accuracy(collector, np.random.default_rng(config.seed + 7)) if collector
         else math.nan,
         "train_success_rate_window": float(np.mean(recent)) if recent else math.nan,
-        "answers": answers, "pairs": pairs, "efficiency": status.efficiency if status else math.nan,
-        "reward_model_version": rm_version,
+        "answers": status.feedback_count if status else 0, "pairs": status.pair_count if status else 0,
+        "efficiency": status.efficiency if status else math.nan,
+        "reward_model_version": learner.reward_model_version,
         "reward_train_accuracy": status.train_accuracy if status else math.nan,
         "reward_heldout_accuracy": status.heldout_accuracy if status else math.nan,
     }
@@ -519,6 +491,8 @@ def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: 
     _save_checkpoint(out / "checkpoint.pt", agent, collector, config, config.steps, metrics)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     write_learning_curve(metrics, out / "learning_curve.png")
+    if service is not None:
+        service.close()
     env.close()
     eval_env.close()
     return metrics

@@ -9,35 +9,18 @@ through :class:`~sim.controller.TrajectoryFollower` and the joint PD actuators b
 the pusher touches it. The planner's push segment starts ``prepush_margin`` short of the block
 face, so the env asks for ``push_distance + prepush_margin`` to move the block ``push_distance``.
 
-Observation (float32, ``OBS_NAMES``), positions in metres relative to ``WORKSPACE_CENTER``
-(the workspace centre in ``base``; axes are those of ``base``):
-
-====  =================  ===================================================================
-idx   name               meaning
-====  =================  ===================================================================
-0-1   block_x, block_y   observed block centre (with the profile's observation noise)
-2-3   block_sin4yaw,     sin / cos of 4 x observed block yaw: a cube looks the same every
-      block_cos4yaw      quarter turn, so this is its full, continuous orientation
-4-5   target_x, target_y target centre
-6-7   dx, dy             target minus observed block (the vector still to push)
-8-9   tool_x, tool_y     pusher tip (tool0) xy, measured
-====  =================  ===================================================================
-
-True reward (``info["true_reward"]``, also the env's reward), with d the true block-target
-distance before and after the action:
-``30 (d_before - d_after) - 0.02 + 10 [success] - 2 [block left the workspace]``.
-An action the planner cannot realise (``UnreachableError``) moves nothing and earns the step
+Observation, headings, true reward and episode end are the task's
+(:mod:`seqrank_core.task`, shared with the policy node): the observation is built from the
+*observed* block pose (with the profile's noise and calibration), the reward and success from
+the true one. An action the planner cannot realise (``UnreachableError``) moves nothing and earns the step
 penalty only (``info["executed"]`` is False).
 
-Episode end: ``terminated`` when the block centre is within 5 cm of the target (success) or
-leaves the workspace rectangle; ``truncated`` after 50 actions.
 """
 
 from __future__ import annotations
 
-import math
 import warnings
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from typing import Any
 
 import gymnasium as gym
@@ -46,87 +29,15 @@ from gymnasium import spaces
 
 from seqrank_core.config import replace_validated
 from seqrank_core.motion import MotionConfig, PushPlanner, UnreachableError
-from seqrank_core.robot import WORKSPACE_CENTER
+from seqrank_core.task import N_ACTIONS, OBS_BOUND, OBS_NAMES, TaskConfig, observation_from_state
 from sim.arm import SimArm, SpawnConfig
 from sim.profiles import Profile, get_profile
 from sim.scene import PUSHER_LENGTH, PUSHER_RADIUS, TABLE_Z, SceneConfig
 
 __all__ = ["OBS_NAMES", "N_ACTIONS", "PushEnvConfig", "PushEnv", "make_env", "observation_from_state"]
 
-OBS_NAMES: tuple[str, ...] = (
-    "block_x", "block_y", "block_sin4yaw", "block_cos4yaw",
-    "target_x", "target_y", "dx", "dy", "tool_x", "tool_y",
-)
-N_ACTIONS = 8
-# Loose bounds: positions lie within the arm's reach (< 1.5 m from the centre), sin/cos in [-1, 1].
-_OBS_BOUND = np.array([2.0, 2.0, 1.0, 1.0, 2.0, 2.0, 4.0, 4.0, 2.0, 2.0], dtype=np.float32)
-
-
-@dataclass(frozen=True)
-class PushEnvConfig:
-    """Task definition of :class:`PushEnv` (rewards, limits, workspace)."""
-
-    max_steps: int = 50
-    """Actions per episode before truncation."""
-    success_radius: float = 0.05
-    """Success when the block centre is this close to the target (m)."""
-    progress_weight: float = 30.0
-    """Reward per metre of decrease in block-target distance."""
-    step_penalty: float = 0.02
-    """Subtracted from the reward of every action."""
-    success_bonus: float = 10.0
-    """Added on the action that reaches success."""
-    out_of_workspace_penalty: float = 2.0
-    """Subtracted when the block leaves the workspace (which ends the episode)."""
-    workspace_x: tuple[float, float] = (-0.3, 0.3)
-    """Workspace x extent relative to WORKSPACE_CENTER (m); the spawn area is [-0.2, 0.2]."""
-    workspace_y: tuple[float, float] = (-0.2, 0.4)
-    """Workspace y extent relative to WORKSPACE_CENTER (m); the spawn area is [-0.1, 0.3]."""
-    push_distance: float = 0.0
-    """Block travel per action (m); 0 takes the profile's ``push_distance``."""
-    settle_time: float = 0.2
-    """Hold after each trajectory before observing (s); more if the block still slides."""
-
-    def __post_init__(self) -> None:
-        if self.max_steps < 1:
-            raise ValueError(f"PushEnvConfig.max_steps must be >= 1, got {self.max_steps!r}")
-        for name in ("success_radius", "progress_weight", "step_penalty", "success_bonus",
-                     "out_of_workspace_penalty", "push_distance", "settle_time"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"PushEnvConfig.{name} must be finite and >= 0, got {value!r}")
-        if self.success_radius <= 0.0:
-            raise ValueError(f"PushEnvConfig.success_radius must be > 0, got {self.success_radius!r}")
-        for name in ("workspace_x", "workspace_y"):
-            low, high = getattr(self, name)
-            if not (math.isfinite(low) and math.isfinite(high) and low < high):
-                raise ValueError(f"PushEnvConfig.{name} must be (low, high) with low < high, got {(low, high)!r}")
-
-    def reward(self, d_before: float, d_after: float, success: bool, out_of_workspace: bool) -> float:
-        """The true task reward of one action (module docstring); the ROS policy node uses it too."""
-        reward = self.progress_weight * (d_before - d_after) - self.step_penalty
-        return float(reward + self.success_bonus * success - self.out_of_workspace_penalty * out_of_workspace)
-
-    def in_workspace(self, xy_from_center: np.ndarray) -> bool:
-        """Whether a block at ``xy_from_center`` (relative to WORKSPACE_CENTER) is inside the workspace."""
-        x, y = float(xy_from_center[0]), float(xy_from_center[1])
-        (x0, x1), (y0, y1) = self.workspace_x, self.workspace_y
-        return bool(x0 <= x <= x1 and y0 <= y <= y1)
-
-
-def observation_from_state(
-    block_xy: np.ndarray, block_yaw: float, target_xy: np.ndarray, tool_xy: np.ndarray,
-    center: tuple[float, float] = WORKSPACE_CENTER,
-) -> np.ndarray:
-    """The float32 observation (``OBS_NAMES``) from poses in ``base``."""
-    c = np.asarray(center, dtype=np.float64)
-    block, target, tool = np.asarray(block_xy) - c, np.asarray(target_xy) - c, np.asarray(tool_xy) - c
-    delta = target - block
-    return np.array(
-        [block[0], block[1], math.sin(4.0 * block_yaw), math.cos(4.0 * block_yaw),
-         target[0], target[1], delta[0], delta[1], tool[0], tool[1]],
-        dtype=np.float32,
-    )
+#: The env's task definition is the core's (``seqrank_core.task.TaskConfig``); the old name stays.
+PushEnvConfig = TaskConfig
 
 
 class PushEnv(gym.Env[np.ndarray, np.int64]):
@@ -166,7 +77,7 @@ class PushEnv(gym.Env[np.ndarray, np.int64]):
         self.planner = PushPlanner(self.motion_config)
         self.push_distance = self.config.push_distance or self.profile.push_distance
         self.action_space = spaces.Discrete(N_ACTIONS)
-        self.observation_space = spaces.Box(-_OBS_BOUND, _OBS_BOUND, dtype=np.float32)
+        self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, dtype=np.float32)
         self._center = np.asarray(self.arm.spawn.center, dtype=np.float64)
         self._first_seed = seed
         self._steps = 0
@@ -197,16 +108,14 @@ class PushEnv(gym.Env[np.ndarray, np.int64]):
         """Run one planned push through the physics; see the module docstring for the reward."""
         if not self.action_space.contains(action):
             raise ValueError(f"action must be an integer in 0..{N_ACTIONS - 1}, got {action!r}")
-        cfg = self.config
-        d_before = self._distance()
+        block_before = self.arm.block_xy
         executed, physics_steps, message = self._push(int(action))
         self._steps += 1
-        d_after = self._distance()
-        success = d_after <= cfg.success_radius
-        out = not self._in_workspace()
-        reward = cfg.reward(d_before, d_after, success, out)
-        terminated = bool(success or out)
-        truncated = bool(self._steps >= cfg.max_steps and not terminated)
+        on_table = bool(self.arm.block_pose[0][2] > TABLE_Z)  # fell off or tunnelled: out
+        outcome = self.config.outcome(block_before, self.arm.block_xy, self.arm.target_xy,
+                                      self._steps, on_table, tuple(self._center))
+        reward, success, out = outcome.reward, outcome.success, outcome.out_of_workspace
+        terminated, truncated = outcome.terminated, outcome.truncated
         obs = self._observe()
         info = self._info(success, float(reward), executed, physics_steps)
         info["out_of_workspace"] = out
@@ -252,10 +161,6 @@ class PushEnv(gym.Env[np.ndarray, np.int64]):
 
     def _distance(self) -> float:
         return float(np.linalg.norm(self.arm.block_xy - self.arm.target_xy))
-
-    def _in_workspace(self) -> bool:
-        on_table = self.arm.block_pose[0][2] > TABLE_Z  # fell off or tunnelled: out
-        return self.config.in_workspace(self.arm.block_xy - self._center) and bool(on_table)
 
     def _observe(self) -> np.ndarray:
         xy, yaw = self.arm.observed_block_pose()

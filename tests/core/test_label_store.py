@@ -114,27 +114,34 @@ def test_the_file_holds_every_answer_once_with_its_segments(tmp_path: Path) -> N
         c, _ = store.open_collector(OBS_DIM, 8, _config(n=50), np.random.default_rng(0))
         _feed(c)
         _answer(store, c, [1, 2, 3, 4, 1], [])
-        pending = store.get_query(c)
-        extras_seen = {}
-
-        def extras(seg):
-            extras_seen[seg.segment_id] = (np.full(OBS_DIM, seg.segment_id, np.float32),
-                                           np.full((seg.length, 6), 0.5, np.float32))
-            return extras_seen[seg.segment_id]
-
-        store.submit(c, pending.query_id, 2, "console:web", extras=extras)
-        for sid, (next_obs, joints) in extras_seen.items():
-            got = store.segment_extras(sid)
-            if got[0] is not None:  # stored with the pending query before: kept as first written
-                np.testing.assert_array_equal(got[0], next_obs)
-                np.testing.assert_array_equal(got[1], joints)
+        # An episode fed with the optional display columns: its segments carry them to the file.
+        rng = np.random.default_rng(9)
+        for t in range(6):
+            c.add_transition(100, t, rng.normal(size=OBS_DIM), t % 8, 1.0,
+                             next_obs=np.full(OBS_DIM, t, np.float32), joints=np.full(6, 0.1 * t, np.float32))
+        shown = []
+        while not any(s.episode == 100 for s in shown):
+            pending = store.get_query(c)
+            shown = [pending.left, pending.right]
+            store.submit(c, pending.query_id, 2, "console:web")
+        for seg in shown:
+            got = store.segment_extras(seg.segment_id)
+            if seg.episode == 100:
+                np.testing.assert_array_equal(got[0], np.full(OBS_DIM, seg.start_step + 3, np.float32))
+                np.testing.assert_array_equal(got[1][:, 0], 0.1 * np.arange(seg.start_step, seg.start_step + 4,
+                                                                             dtype=np.float32))
+                again = store.segment(seg.segment_id)  # read back into the segment's own columns
+                np.testing.assert_array_equal(again.joint_positions, got[1])
+            else:
+                assert got == (None, None)
     db = sqlite3.connect(path)
     assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     assert db.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
     rows = db.execute("SELECT query_id, label, source, left_id, right_id, defender_id, challenger_id "
                       "FROM answers ORDER BY seq").fetchall()
-    assert [r[0] for r in rows] == [a.query_id for a in c.answers] == [1, 2, 3, 4, 5, 6]
-    assert [r[1] for r in rows] == [1, 2, 3, 4, 1, 2] and rows[-1][2] == "console:web"
+    n = len(rows)
+    assert [r[0] for r in rows] == [a.query_id for a in c.answers] == list(range(1, n + 1)) and n >= 6
+    assert [r[1] for r in rows] == [1, 2, 3, 4, 1] + [2] * (n - 5) and rows[-1][2] == "console:web"
     for r in rows:
         assert {r[3], r[4]} == {r[5], r[6]}
     referenced = {i for r in rows for i in r[3:]}
@@ -202,7 +209,7 @@ def test_a_failed_write_refuses_the_answer_and_changes_nothing(tmp_path: Path) -
 
 
 def test_an_unexpected_error_inside_a_write_rolls_it_back(tmp_path: Path) -> None:
-    """Not an SQLite error (here the display-extras callback raising): the transaction is
+    """Not an SQLite error (here writing the session state raising): the transaction is
     rolled back, the answer refused, and the very next submission is stored normally."""
     store = LabelStore(label_store_path(tmp_path))
     c, _ = store.open_collector(OBS_DIM, 8, replace(_config(n=3), train_reward_model=False),
@@ -210,11 +217,13 @@ def test_an_unexpected_error_inside_a_write_rolls_it_back(tmp_path: Path) -> Non
     _feed(c)
     q = store.get_query(c)
 
-    def broken(_segment):
-        raise RuntimeError("extras exploded")
+    def broken(_conn, _collector):
+        raise RuntimeError("state exploded")
 
-    res = store.submit(c, q.query_id, Label.LEFT, "test", extras=broken)
-    assert not res.accepted and "extras exploded" in res.message, res.message
+    store._put_state = broken
+    res = store.submit(c, q.query_id, Label.LEFT, "test")
+    del store._put_state
+    assert not res.accepted and "state exploded" in res.message, res.message
     assert not store._conn.in_transaction and store.answers() == [] and c.feedback_count == 0
     res = store.submit(c, q.query_id, Label.LEFT, "test")
     assert res.accepted, res.message

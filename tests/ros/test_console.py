@@ -123,8 +123,10 @@ def _pending(base: str) -> dict:
 
 def test_console_layout_matches_the_env() -> None:
     from seqrank_ros import console_model as cm
-    from sim.env import OBS_NAMES
+    from seqrank_core.task import OBS_NAMES
+    from sim.env import OBS_NAMES as ENV_OBS_NAMES
 
+    assert ENV_OBS_NAMES is OBS_NAMES  # the env builds its observations with the task's layout
     assert len(OBS_NAMES) == cm.OBS_DIM
     assert [OBS_NAMES[i] for i in (*cm.BLOCK_XY, *cm.TARGET_XY, *cm.TOOL_XY)] == [
         "block_x", "block_y", "target_x", "target_y", "tool_x", "tool_y"]

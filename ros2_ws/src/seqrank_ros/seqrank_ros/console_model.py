@@ -17,19 +17,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from seqrank_core.robot import WORKSPACE_CENTER
+# Column indices of the task's observation (positions relative to WORKSPACE_CENTER, axes of
+# `base`); seqrank_core.task is pure numpy, so reading a row loads no MuJoCo.
+from seqrank_core.task import BLOCK_COS4YAW, BLOCK_SIN4YAW, BLOCK_XY, OBS_DIM, TARGET_XY, TOOL_XY  # noqa: F401
 
 #: Answer labels as SubmitPreference numbers them (0 is never valid).
 LABELS: dict[int, str] = {1: "left", 2: "right", 3: "equal", 4: "skip"}
 #: Query.DEFENDER_* -> side name.
 DEFENDER_SIDES: dict[int, str] = {0: "none", 1: "left", 2: "right"}
-
-# Column indices of sim/env.py OBS_NAMES (positions relative to WORKSPACE_CENTER, axes of
-# `base`); copied here so the console does not import MuJoCo to read a row. A test checks them.
-OBS_DIM = 10
-BLOCK_XY = (0, 1)
-BLOCK_SIN4YAW, BLOCK_COS4YAW = 2, 3
-TARGET_XY = (4, 5)
-TOOL_XY = (8, 9)
 
 def is_loopback_host(name: str) -> bool:
     """Whether a host name or address (``[::1]`` form included) means this machine only:

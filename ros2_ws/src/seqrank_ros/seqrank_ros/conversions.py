@@ -16,13 +16,13 @@ MAX_SEGMENT_STEPS = 10_000
 MAX_OBS_DIM = 1_000
 
 
-def segment_to_msg(segment: Segment, next_observation=None, joint_positions=None) -> SegmentMsg:
-    """Core segment -> message (observations flattened row-major).
-
-    ``next_observation`` (the state after the last action) and ``joint_positions`` (H x 6) are
-    for display only; the core segment does not carry them, the preference node keeps them.
-    """
+def segment_to_msg(segment: Segment) -> SegmentMsg:
+    """Core segment -> message (observations flattened row-major), with the segment's optional
+    display columns (``next_observation``, the state after the last action, and
+    ``joint_positions``, H x 6) when it carries them."""
     obs = np.asarray(segment.observations, dtype=np.float32)
+    next_observation = getattr(segment, "next_observation", None)
+    joint_positions = getattr(segment, "joint_positions", None)
     extras = {}
     if next_observation is not None:
         extras["next_observation"] = np.asarray(next_observation, dtype=np.float32).tolist()

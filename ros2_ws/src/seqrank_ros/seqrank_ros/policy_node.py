@@ -1,10 +1,13 @@
 """policy node: the DQN acting through /motion/push and learning online from /reward_model.
 
-Observations come from the pose topics (block, target, tool) exactly as ``sim.env`` builds them;
-actions are pushes through the motion node; episodes reset through /sim/reset_episode, or on a
-real arm (``reset_mode: operator``) when the operator calls /policy/start_episode after
-placing the block. Every step goes out on /policy/transition, every episode on /policy/episode.
-The agent, its replay buffer and the PEBBLE relabelling are ``seqrank_core.dqn``.
+Observations, rewards and episode ends come from the pose topics (block, target, tool) through
+the task (``seqrank_core.task``, which the MuJoCo env uses too); actions are pushes through the
+motion node; episodes reset through /sim/reset_episode, or on a real arm (``reset_mode:
+operator``) when the operator calls /policy/start_episode after placing the block. Every step
+goes out on /policy/transition, every episode on /policy/episode. Acting, the DQN, the learned
+reward with its normalisation, relabelling and the rule for when the DQN learns are the core's
+``seqrank_core.learner.ActingLearner``, the same object ``seqrank train`` drives; this node
+converts messages and waits for the arm. Nothing here imports MuJoCo or gymnasium.
 
 Durability (docs/durability.md): in ``train`` mode the node checkpoints the agent, its replay and
 its counters to ``<data_dir>/policy/checkpoint.pt`` every ``checkpoint_interval_steps`` steps and
@@ -31,11 +34,12 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from seqrank_core.checkpoint import (CheckpointError, PolicyProgress, episode_mark_path,
-                                     policy_checkpoint_path, resolve_data_dir, resume_policy,
-                                     save_policy_checkpoint, write_episode_mark)
-from seqrank_core.dqn import DQNAgent, DQNConfig
+from seqrank_core.checkpoint import (CheckpointError, episode_mark_path, policy_checkpoint_path,
+                                     resolve_data_dir, resume_policy, write_episode_mark)
+from seqrank_core.dqn import DQNConfig
+from seqrank_core.learner import ActingLearner, LearnerConfig
 from seqrank_core.robot import WORKSPACE_CENTER
+from seqrank_core.task import N_ACTIONS, OBS_DIM, TaskConfig, observation_from_state
 from seqrank_interfaces.action import Push
 from seqrank_interfaces.msg import EpisodeSummary, RewardModel, Transition
 from seqrank_interfaces.srv import ResetEpisode
@@ -47,14 +51,10 @@ from seqrank_ros.validation import check_pose, load_reward_model
 
 @dataclass(frozen=True)
 class PolicyNodeConfig:
-    """Parameters of the policy node."""
+    """Parameters of the policy node beyond the learner's (``LearnerConfig``: mode,
+    reward_source, reward_normalization, total_steps), the task's (``task.*``) and the DQN's
+    (``dqn.*``)."""
 
-    mode: str = "train"
-    """``train``: epsilon-greedy acting and online DQN updates; ``eval``: greedy, no updates."""
-    reward_source: str = "learned"
-    """Training reward: ``learned`` (the latest /reward_model, PEBBLE relabelling) or ``true``."""
-    total_steps: int = 20_000
-    """Length of the run the epsilon schedule is laid out over (steps)."""
     max_steps: int = 0
     """Stop acting after this many steps (0: run until shut down)."""
     reset_mode: str = "service"
@@ -80,15 +80,11 @@ class PolicyNodeConfig:
     """Extra copy of the resume checkpoint for this run ('' = none), written at the same times."""
 
     def __post_init__(self) -> None:
-        if self.mode not in ("train", "eval"):
-            raise ValueError(f"mode must be 'train' or 'eval', got {self.mode!r}")
-        if self.reward_source not in ("learned", "true"):
-            raise ValueError(f"reward_source must be 'learned' or 'true', got {self.reward_source!r}")
         if self.reset_mode not in ("service", "operator"):
             raise ValueError(f"reset_mode must be 'service' or 'operator', got {self.reset_mode!r}")
-        if self.total_steps < 1 or self.max_steps < 0 or self.checkpoint_interval_steps < 0:
-            raise ValueError(f"total_steps must be >= 1, max_steps and checkpoint_interval_steps >= 0; got "
-                             f"{self.total_steps}, {self.max_steps}, {self.checkpoint_interval_steps}")
+        if self.max_steps < 0 or self.checkpoint_interval_steps < 0:
+            raise ValueError(f"max_steps and checkpoint_interval_steps must be >= 0; got "
+                             f"{self.max_steps}, {self.checkpoint_interval_steps}")
         if self.on_bad_checkpoint not in ("fail", "fresh"):
             raise ValueError(f"on_bad_checkpoint must be 'fail' or 'fresh', got {self.on_bad_checkpoint!r}")
         if not (math.isfinite(self.push_distance) and self.push_distance >= 0):
@@ -98,28 +94,25 @@ class PolicyNodeConfig:
 class PolicyNode(Node):
     def __init__(self) -> None:
         super().__init__("policy")
-        from sim.env import OBS_NAMES, PushEnvConfig
-
         self.config = declare_config(self, PolicyNodeConfig)
-        self.task = declare_config(self, PushEnvConfig, prefix="task.")
+        self.learner_config = declare_config(self, LearnerConfig)
+        self.task = declare_config(self, TaskConfig, prefix="task.")
         self.dqn_config = declare_config(self, DQNConfig, prefix="dqn.")
-        self.obs_dim = len(OBS_NAMES)
-        self.agent = DQNAgent(self.obs_dim, 8, self.dqn_config, np.random.default_rng(self.config.seed))
-        self.total_steps = 0
+        self.learner = ActingLearner(OBS_DIM, N_ACTIONS, self.learner_config, self.dqn_config,
+                                     np.random.default_rng(self.config.seed))
+        self.agent = self.learner.agent
         self.episode = 0
         self._in_episode = False  # a transition of self.episode has gone out
         data_dir = resolve_data_dir(self.config.data_dir)
         self.checkpoint_path = policy_checkpoint_path(data_dir)
         self._episode_mark = episode_mark_path(data_dir)
         self._restore(data_dir)  # raises CheckpointError (logged) for an unusable checkpoint
-        self._saved_steps = self.total_steps
+        self._saved_steps = self.learner.steps
         self._state_lock = threading.Lock()  # agent, replay and counters vs. a checkpoint write
         self._lock = threading.Lock()
         self._poses: dict[str, PoseStamped] = {}
         self._q = np.zeros(6)
-        self._model_msg: RewardModel | None = None
-        self._reward_model = None
-        self.reward_model_version = 0  # 0 after a restart too, so the latched model relabels the replay
+        self._model_msg: RewardModel | None = None  # the newest; loaded by the loop thread between pushes
         self._recent_success: list[bool] = []
         self._operator_go = threading.Event()
         group = ReentrantCallbackGroup()
@@ -157,7 +150,7 @@ class PolicyNode(Node):
 
     def _on_reward_model(self, msg: RewardModel) -> None:
         try:  # loaded once here too: weights that do not load must never reach the loop thread
-            load_reward_model(msg, self.obs_dim, 8)
+            load_reward_model(msg, OBS_DIM, N_ACTIONS)
         except ValueError as exc:
             self.get_logger().error(f"reward model v{msg.version} ignored: {exc}", throttle_duration_sec=5.0)
             return
@@ -193,8 +186,6 @@ class PolicyNode(Node):
         return None
 
     def _observe(self, poses):
-        from sim.env import observation_from_state
-
         b, t, tool = poses["block"].pose, poses["target"].pose, poses["tool"].pose
         obs = observation_from_state(np.array([b.position.x, b.position.y]), yaw_of(b),
                                      np.array([t.position.x, t.position.y]),
@@ -207,23 +198,24 @@ class PolicyNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
+    @property
+    def total_steps(self) -> int:
+        """Pushes taken so far (the learner's schedule clock)."""
+        return self.learner.steps
+
+    @property
+    def reward_model_version(self) -> int:
+        """The reward model the replay was last relabelled with (0 after a restart too, so the
+        latched model relabels the resumed replay)."""
+        return self.learner.reward_model_version
+
     def _maybe_relabel(self) -> None:
         msg = self._model_msg
-        if msg is None or msg.version == self.reward_model_version:
+        if msg is None or msg.version == self.learner.reward_model_version:
             return
-        from seqrank_core.reward_model import RewardModel as CoreRewardModel
-
-        self._reward_model = CoreRewardModel.from_bytes(bytes(msg.weights))
-        self.reward_model_version = int(msg.version)
-        if self.config.reward_source == "learned" and len(self.agent.buffer):
-            with self._state_lock:
-                self.agent.relabel(self._reward_model.step_rewards)
+        with self._state_lock:
+            self.learner.set_reward_model_bytes(bytes(msg.weights), int(msg.version))
         self.get_logger().info(f"reward model v{msg.version}: relabelled {len(self.agent.buffer)} transitions")
-
-    def _learned_reward(self, obs: np.ndarray, action: int) -> float:
-        if self._reward_model is None:
-            return 0.0
-        return float(self._reward_model.step_rewards(obs[None, :], np.array([action]))[0])
 
     def _run(self) -> None:
         if not self._push.wait_for_server(timeout_sec=60.0):
@@ -271,17 +263,16 @@ class PolicyNode(Node):
         if poses is None:
             raise RuntimeError("no fresh block/target/tool poses after the reset")
         obs, block, target = self._observe(poses)
-        train = self.config.mode == "train"
+        train = self.learner.training
         true_return = learned_return = 0.0
         eps = 0.0
         success = False
         for step in range(self.task.max_steps):
             if self._stop.is_set():
                 return
-            eps = self.agent.epsilon(self.total_steps, self.config.total_steps) if train else 0.0
-            action = self.agent.act(obs, eps)
+            eps = self.learner.epsilon()
+            action = self.learner.act(obs)
             q_before = self._q.copy()
-            d_before = float(np.linalg.norm(block - target))
             goal = Push.Goal(heading_bin=action, distance=self.config.push_distance)
             handle = self._wait(self._push.send_goal_async(goal), 10.0)
             if handle is None or not handle.accepted:
@@ -292,32 +283,23 @@ class PolicyNode(Node):
             poses = self._fresh_poses(self._now())
             if poses is None:
                 raise RuntimeError("no fresh poses after the push")
-            next_obs, block, target = self._observe(poses)
-            d_after = float(np.linalg.norm(block - target))
-            success = d_after <= self.task.success_radius
-            out = not self.task.in_workspace(block - np.asarray(WORKSPACE_CENTER))
-            reward = self.task.reward(d_before, d_after, success, out)
-            learned = self._learned_reward(obs, action)
-            terminated = bool(success or out)
-            truncated = bool(step + 1 >= self.task.max_steps and not terminated)
+            next_obs, block_after, target = self._observe(poses)
+            outcome = self.task.outcome(block, block_after, target, step + 1)
+            block = block_after
+            success = outcome.success
             with self._state_lock:
-                if train:
-                    train_reward = reward if self.config.reward_source == "true" else learned
-                    self.agent.buffer.add(obs, action, next_obs, terminated, true_reward=reward, reward=train_reward)
-                    if self.total_steps >= self.dqn_config.learning_starts and self.total_steps % self.dqn_config.train_frequency == 0:
-                        self.agent.update()
-                self.total_steps += 1
+                learned = self.learner.observe(obs, action, next_obs, outcome.terminated, outcome.reward).learned_reward
                 self._in_episode = True
-            true_return += reward
+            true_return += outcome.reward
             learned_return += learned
-            self._publish_transition(step, obs, action, next_obs, reward, learned, terminated,
-                                     truncated, success, bool(result.result.success), q_before)
+            self._publish_transition(step, obs, action, next_obs, outcome.reward, learned, outcome.terminated,
+                                     outcome.truncated, success, bool(result.result.success), q_before)
             interval = self.config.checkpoint_interval_steps
             if interval and self.total_steps % interval == 0:
                 self._save_checkpoint()
             self._maybe_relabel()
             obs = next_obs
-            if terminated or truncated:
+            if outcome.terminated or outcome.truncated:
                 break
         self._recent_success = (self._recent_success + [success])[-20:]
         summary = EpisodeSummary(episode=self.episode, length=step + 1, success=success,
@@ -345,7 +327,7 @@ class PolicyNode(Node):
         """seqrank_core.checkpoint.resume_policy's rule, logged; a CheckpointError is fatal."""
         log = self.get_logger()
         try:
-            resume = resume_policy(data_dir, self.agent, self.config.checkpoint_in,
+            resume = resume_policy(data_dir, self.learner.agent, self.config.checkpoint_in,
                                    self.config.on_bad_checkpoint, stamp=time.strftime("%Y%m%dT%H%M%S"))
         except CheckpointError as exc:
             log.fatal(str(exc))
@@ -354,36 +336,35 @@ class PolicyNode(Node):
             log.error(line)
         for line in resume.info:
             log.info(line)
+        self.learner.steps, self.episode = resume.progress.total_steps, resume.progress.next_episode
+        if resume.source == "checkpoint_in":
+            self.learner.reset_replay_rewards()  # another run's rewards: true, or zero until a model
         if resume.source == "checkpoint":
-            eps = self.agent.epsilon(resume.progress.total_steps, self.config.total_steps)
-            log.info(f"epsilon {eps:.3f} at step {resume.progress.total_steps} of {self.config.total_steps}")
-        self.total_steps, self.episode = resume.progress.total_steps, resume.progress.next_episode
+            log.info(f"epsilon {self.learner.epsilon():.3f} at step {self.learner.steps} of "
+                     f"{self.learner_config.total_steps}")
 
     def _save_checkpoint(self) -> None:
         """Write the resume checkpoint (and checkpoint_out); train mode only, never fatal."""
-        if self.config.mode != "train":
+        if not self.learner.training:
             return  # an eval run changes nothing worth keeping
         with self._state_lock:
-            progress = PolicyProgress(
-                total_steps=self.total_steps,
-                next_episode=self.episode + (1 if self._in_episode else 0),
-                schedule_steps=self.config.total_steps, reward_model_version=self.reward_model_version)
+            next_episode = self.episode + (1 if self._in_episode else 0)
             for path in (self.checkpoint_path, self.config.checkpoint_out):
                 if not path:
                     continue
                 try:
-                    save_policy_checkpoint(path, self.agent, progress)
+                    self.learner.save_checkpoint(path, next_episode)
                 except Exception as exc:  # noqa: BLE001 -- disk full, read-only folder, a torch error:
                     # the previous file is intact (atomic rename) and the node keeps acting
                     self.get_logger().error(f"checkpoint {path} not written: {exc}",
                                             throttle_duration_sec=60.0)
                     return
-            self._saved_steps = self.total_steps
+            self._saved_steps = self.learner.steps
 
     def _diagnostics(self):
         rate = float(np.mean(self._recent_success)) if self._recent_success else 0.0
         return DiagnosticStatus.OK, f"episode {self.episode}, {self.total_steps} steps", {
-            "mode": self.config.mode, "success_rate_20": f"{rate:.2f}",
+            "mode": self.learner_config.mode, "success_rate_20": f"{rate:.2f}",
             "reward_model_version": self.reward_model_version, "buffer": len(self.agent.buffer),
             "total_steps": self.total_steps, "checkpoint_step": self._saved_steps}
 
