@@ -29,5 +29,8 @@ def run(args: argparse.Namespace) -> int:
         "--duration", str(args.duration), "--method", args.method, "--profile", args.profile,
         "--teacher", args.teacher, "--name", datetime.now().strftime("demo-%Y%m%d-%H%M%S"),
         "--status-period", "10",
+        # A few minutes hold a few hundred pushes: the first queries come at once instead of after
+        # the paper's 1,000 exploration steps, so the demo shows answers and reward models.
+        "--feedback-start", "0",
     ])
     return up.run(up_args)

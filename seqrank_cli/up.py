@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="YAML file of ros__parameters per node, applied last")
     parser.add_argument("--duration", type=float, default=0.0,
                         help="stop after this many wall seconds (0: run until Ctrl-C)")
+    parser.add_argument("--feedback-start", type=int, default=None, metavar="STEPS",
+                        help="policy steps before the first query (default: the paper schedule's 1000, "
+                             "as `seqrank train`; --params can set it too)")
     parser.add_argument("--real-time-factor", type=float, default=0.0,
                         help="sim seconds per wall second; 0 = as fast as possible (default)")
     parser.add_argument("--name", default=None, help="run name (default: a timestamp)")
@@ -155,6 +158,11 @@ def run(args: argparse.Namespace) -> int:
         "recorder": {"ros__parameters": {"output": str(bag_dir)}},
         "policy": {"ros__parameters": {"checkpoint_out": str(run_dir / "policy.ckpt")}},
     }
+    if args.feedback_start is not None:
+        if args.feedback_start < 0:
+            print(f"seqrank up: --feedback-start must be >= 0, got {args.feedback_start}", file=sys.stderr)
+            return 2
+        overrides["preference"] = {"ros__parameters": {"feedback_start": int(args.feedback_start)}}
     try:
         params = build_params(args.profile, args.method, args.params, sim_time="sim" in nodes,
                               overrides=overrides)

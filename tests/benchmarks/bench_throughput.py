@@ -261,7 +261,9 @@ def bench_nodes(node_seconds: float) -> dict[str, Any]:
     process's VmHWM (peak RSS) from /proc, then stop it with SIGINT as Ctrl-C would."""
     with tempfile.TemporaryDirectory(prefix="bench_nodes_") as tmp:
         params = Path(tmp) / "params.yaml"  # the bag goes to tmp, not bags/
-        params.write_text(json.dumps({"recorder": {"ros__parameters": {"output": f"{tmp}/bag"}}}))
+        params.write_text(json.dumps({"recorder": {"ros__parameters": {"output": f"{tmp}/bag"}},
+                                      # answers from the start, so a short run trains reward models
+                                      "preference": {"ros__parameters": {"feedback_start": 0}}}))
         cmd = [sys.executable, "-m", "seqrank_cli.main", "up", "--duration", "0", "--status-period", "1",
                "--run-dir", f"{tmp}/run", "--name", "bench_throughput", "--params", str(params),
                "--data-dir", f"{tmp}/data"]  # never the user's $SEQRANK_DATA_DIR (answers, checkpoint)

@@ -21,9 +21,12 @@ def running_nodes(nodes: list[str], tmp_path: Path, params: dict | None = None,
     Durable node state (SEQRANK_DATA_DIR) goes to ``data_dir``, by default ``tmp_path/data``:
     each run starts fresh unless a test hands the same folder to a second run.
     """
-    from seqrank_ros.launcher import Launcher, build_params
+    from seqrank_ros.launcher import Launcher, _merge, build_params
 
-    tree = build_params(profile, method, None, sim_time="sim" in nodes, overrides=params or {})
+    # Queries from the first transitions (the shipped schedule waits 1,000 steps); a test's own
+    # params win.
+    early = {"preference": {"ros__parameters": {"feedback_start": 0}}}
+    tree = build_params(profile, method, None, sim_time="sim" in nodes, overrides=_merge(early, params or {}))
     params_file = tmp_path / "params.yaml"
     params_file.write_text(yaml.safe_dump(tree))
     env = {**os.environ, "SEQRANK_DATA_DIR": str(data_dir or tmp_path / "data")}

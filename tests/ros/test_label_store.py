@@ -334,7 +334,7 @@ def test_seqrank_up_respawns_a_killed_preference_node_that_resumes(ros_env, tmp_
     data = tmp_path / "data"
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"preference": {"ros__parameters": {
-        "segment.length": 3, "answers_per_update": 50}}}))
+        "segment.length": 3, "answers_per_update": 50, "feedback_start": 0}}}))
     env = {k: v for k, v in ros_env.items() if k != "SEQRANK_DATA_DIR"}  # --data-dir decides
     up = subprocess.Popen(
         [sys.executable, "-m", "seqrank_cli.main", "up", "--nodes", "preference", "--params", str(params),

@@ -55,7 +55,7 @@ def test_nodes_in_two_network_namespaces_run_the_loop(ros_env, two_hosts, tmp_pa
     ns_a, ns_b = two_hosts
     params = build_params("nominal", "root", None, sim_time=True, overrides={
         "sim": {"ros__parameters": {"real_time_factor": 0.0}},
-        "preference": {"ros__parameters": {"segment.length": 3}},
+        "preference": {"ros__parameters": {"segment.length": 3, "feedback_start": 0}},
     })
     params_file = tmp_path / "params.yaml"
     params_file.write_text(yaml.safe_dump(params))

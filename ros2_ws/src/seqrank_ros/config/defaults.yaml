@@ -6,8 +6,10 @@
 
 preference:
   ros__parameters:
-    # The paper's feedback schedule, as in `seqrank train`: sessions of N = 20 answers, one
-    # every 250 policy steps, 800 answers in all (then the reward model stays fixed).
+    # The paper's feedback schedule, as in `seqrank train` (a test holds them equal): the first
+    # session after 1,000 policy steps, then sessions of N = 20 answers, one every 250 steps,
+    # 800 answers in all (then the reward model stays fixed).
     answers_per_update: 20
+    feedback_start: 1000
     session_interval: 250
     feedback_budget: 800

@@ -24,6 +24,7 @@ from seqrank_interfaces.msg import Query
 from seqrank_interfaces.srv import GetQuery, GetStatus, SubmitPreference
 from seqrank_ros.console_clips import ClipStore
 from seqrank_ros.console_model import AnswerResult, ConsoleConfig, ConsoleQuery, ConsoleUnavailable, QueryBoard
+from seqrank_ros import names
 from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_shown_query
@@ -55,10 +56,10 @@ class ConsoleNode(Node):
         self._status_lock = threading.Lock()
         #: (wall time, feedback_count, pair_count) once per poll: the page's efficiency sparkline.
         self.history: deque[tuple[float, int, int]] = deque(maxlen=300)
-        self._get = self.create_client(GetQuery, "/preference/get_query")
-        self._submit = self.create_client(SubmitPreference, "/preference/submit")
-        self._status_client = self.create_client(GetStatus, "/preference/status")
-        self.create_subscription(Query, "/preference/pending_query", self._on_pending, LATCHED)
+        self._get = self.create_client(GetQuery, names.GET_QUERY)
+        self._submit = self.create_client(SubmitPreference, names.SUBMIT)
+        self._status_client = self.create_client(GetStatus, names.STATUS)
+        self.create_subscription(Query, names.PENDING_QUERY, self._on_pending, LATCHED)
         self._polls_in_flight: set[str] = set()
         self._counts = {"queries_shown": 0, "queries_dropped": 0}
         self.create_timer(self.config.poll_period, self._poll)

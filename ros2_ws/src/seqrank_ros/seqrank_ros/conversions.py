@@ -8,6 +8,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseStamped
 from seqrank_interfaces.msg import Segment as SegmentMsg
+from seqrank_interfaces.msg import Transition
 
 from seqrank_core.segments import Segment
 
@@ -86,6 +87,36 @@ def finite_vector(values, size: int | None, name: str) -> np.ndarray:
     if not np.all(np.isfinite(out)):
         raise ValueError(f"{name}: non-finite values")
     return out
+
+
+def transition_to_msg(episode: int, step: int, obs: np.ndarray, action: int, next_obs: np.ndarray,
+                      true_reward: float | None, learned_reward: float, terminated: bool, truncated: bool,
+                      success: bool, push_ok: bool, joints: np.ndarray | None) -> Transition:
+    """One policy step as /policy/transition carries it (``true_reward`` None: unknown, a real
+    arm without a perceived truth; ``joints`` None: unknown)."""
+    return Transition(episode=int(episode), step=int(step), observation=np.asarray(obs, np.float32).tolist(),
+                      action=int(action), next_observation=np.asarray(next_obs, np.float32).tolist(),
+                      has_true_reward=true_reward is not None,
+                      true_reward=float(true_reward) if true_reward is not None else 0.0,
+                      learned_reward=float(learned_reward), terminated=bool(terminated),
+                      truncated=bool(truncated), success=bool(success), push_ok=bool(push_ok),
+                      joint_positions=[] if joints is None else [float(v) for v in joints])
+
+
+def transition_from_msg(msg: Transition, obs_dim: int, n_actions: int) -> dict:
+    """/policy/transition -> the keyword arguments of ``PreferenceService.add_transition``;
+    ValueError for a message that does not fit (sizes, non-finite values, action range)."""
+    obs = finite_vector(msg.observation, obs_dim, "observation")
+    if msg.action >= n_actions:
+        raise ValueError(f"action {msg.action} outside 0..{n_actions - 1}")
+    reward = float(msg.true_reward) if msg.has_true_reward else None
+    if reward is not None and not math.isfinite(reward):
+        raise ValueError("true_reward is not finite")
+    next_obs = finite_vector(msg.next_observation, obs_dim, "next_observation") if len(msg.next_observation) else obs
+    joints = finite_vector(msg.joint_positions, 6, "joint_positions") if len(msg.joint_positions) else None
+    return {"episode": int(msg.episode), "step": int(msg.step), "obs": obs, "action": int(msg.action),
+            "true_reward": reward, "next_obs": next_obs, "joints": joints,
+            "terminated": bool(msg.terminated), "truncated": bool(msg.truncated)}
 
 
 def pose_msg(position, quat_wxyz, frame_id: str, stamp: Time) -> PoseStamped:

@@ -28,9 +28,9 @@ from seqrank_core.motion import MotionConfig, PushPlanner, UnreachableError
 from seqrank_core.robot import JOINT_NAMES
 from seqrank_interfaces.action import Push
 from seqrank_ros.conversions import sec_to_time, time_to_sec, yaw_of
+from seqrank_ros import names
 from seqrank_ros.node_utils import Diagnostics, run_node
 from seqrank_ros.params import declare_config
-from seqrank_ros.sim_node import JTC_TOPIC
 from seqrank_ros.validation import check_pose, check_push_goal, check_speed_scaling, ur5_joint_positions
 
 
@@ -79,12 +79,12 @@ class MotionNode(Node):
         self._busy = False
         self._counts = {"succeeded": 0, "failed": 0, "rejected": 0, "dropped": 0}
         group = ReentrantCallbackGroup()
-        self.create_subscription(JointState, "/joint_states", self._on_joints, 10, callback_group=group)
-        self.create_subscription(PoseStamped, "/block_pose", self._on_block, 10, callback_group=group)
-        self.create_subscription(Float64, "/speed_scaling_state_broadcaster/speed_scaling",
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joints, 10, callback_group=group)
+        self.create_subscription(PoseStamped, names.BLOCK_POSE, self._on_block, 10, callback_group=group)
+        self.create_subscription(Float64, names.SPEED_SCALING,
                                  self._on_scaling, 10, callback_group=group)
-        self._traj_pub = self.create_publisher(JointTrajectory, JTC_TOPIC, 10)
-        self._server = ActionServer(self, Push, "/motion/push", execute_callback=self._execute,
+        self._traj_pub = self.create_publisher(JointTrajectory, names.JTC_TOPIC, 10)
+        self._server = ActionServer(self, Push, names.PUSH_ACTION, execute_callback=self._execute,
                                     goal_callback=self._on_goal, cancel_callback=lambda _g: CancelResponse.ACCEPT,
                                     callback_group=group)
         Diagnostics(self, self._diagnostics)
@@ -102,7 +102,7 @@ class MotionNode(Node):
 
     def _on_block(self, msg: PoseStamped) -> None:
         try:
-            check_pose(msg, "/block_pose")
+            check_pose(msg, names.BLOCK_POSE)
         except ValueError as exc:
             self._drop(str(exc))
             return

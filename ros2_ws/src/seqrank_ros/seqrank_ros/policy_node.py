@@ -43,7 +43,8 @@ from seqrank_core.task import N_ACTIONS, OBS_DIM, TaskConfig, observation_from_s
 from seqrank_interfaces.action import Push
 from seqrank_interfaces.msg import EpisodeSummary, RewardModel, Transition
 from seqrank_interfaces.srv import ResetEpisode
-from seqrank_ros.conversions import joint_positions_by_name, time_to_sec, yaw_of
+from seqrank_ros.conversions import joint_positions_by_name, time_to_sec, transition_to_msg, yaw_of
+from seqrank_ros import names
 from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_pose, load_reward_model
@@ -116,18 +117,18 @@ class PolicyNode(Node):
         self._recent_success: list[bool] = []
         self._operator_go = threading.Event()
         group = ReentrantCallbackGroup()
-        for topic, key in (("/block_pose", "block"), ("/target_pose", "target"),
-                           ("/tcp_pose_broadcaster/pose", "tool"), ("/sim/block_pose_true", "block_true")):
+        for topic, key in ((names.BLOCK_POSE, "block"), (names.TARGET_POSE, "target"),
+                           (names.TCP_POSE, "tool"), (names.BLOCK_POSE_TRUE, "block_true")):
             self.create_subscription(PoseStamped, topic, lambda m, k=key: self._on_pose(k, m), 10,
                                      callback_group=group)
-        self.create_subscription(JointState, "/joint_states", self._on_joints, 10, callback_group=group)
-        self.create_subscription(RewardModel, "/reward_model", self._on_reward_model, LATCHED,
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joints, 10, callback_group=group)
+        self.create_subscription(RewardModel, names.REWARD_MODEL, self._on_reward_model, LATCHED,
                                  callback_group=group)
-        self._transition_pub = self.create_publisher(Transition, "/policy/transition", 100)
-        self._episode_pub = self.create_publisher(EpisodeSummary, "/policy/episode", 10)
-        self._push = ActionClient(self, Push, "/motion/push", callback_group=group)
-        self._reset = self.create_client(ResetEpisode, "/sim/reset_episode", callback_group=group)
-        self.create_service(Trigger, "/policy/start_episode", self._on_start_episode, callback_group=group)
+        self._transition_pub = self.create_publisher(Transition, names.TRANSITION, 100)
+        self._episode_pub = self.create_publisher(EpisodeSummary, names.EPISODE, 10)
+        self._push = ActionClient(self, Push, names.PUSH_ACTION, callback_group=group)
+        self._reset = self.create_client(ResetEpisode, names.RESET_EPISODE, callback_group=group)
+        self.create_service(Trigger, names.START_EPISODE, self._on_start_episode, callback_group=group)
         Diagnostics(self, self._diagnostics)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="policy-loop", daemon=True)
@@ -314,11 +315,8 @@ class PolicyNode(Node):
 
     def _publish_transition(self, step, obs, action, next_obs, reward, learned, terminated,
                             truncated, success, push_ok, q) -> None:
-        msg = Transition(episode=self.episode, step=step, observation=obs.tolist(), action=int(action),
-                         next_observation=next_obs.tolist(), has_true_reward=True,
-                         true_reward=float(reward), learned_reward=float(learned),
-                         terminated=terminated, truncated=truncated, success=success,
-                         push_ok=push_ok, joint_positions=[float(v) for v in q])
+        msg = transition_to_msg(self.episode, step, obs, action, next_obs, reward, learned, terminated,
+                                truncated, success, push_ok, q)
         msg.header.stamp = self.get_clock().now().to_msg()
         self._transition_pub.publish(msg)
 

@@ -28,7 +28,8 @@ from seqrank_core.segments import Label, SegmentConfig
 from seqrank_core.task import N_ACTIONS, OBS_DIM
 from seqrank_interfaces.msg import Preference, Query, RewardModel, Transition
 from seqrank_interfaces.srv import GetQuery, GetStatus, SubmitPreference
-from seqrank_ros.conversions import finite_vector, segment_to_msg
+from seqrank_ros.conversions import segment_to_msg, transition_from_msg
+from seqrank_ros import names
 from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import REWARD_MODEL_FORMAT, check_answer_source
@@ -68,9 +69,9 @@ class PreferenceNode(Node):
         reward = declare_config(self, RewardModelConfig, prefix="reward.")
         collector_cfg = replace(declare_config(self, CollectorConfig), segment=segment, reward=reward)
         store_path = label_store_path(resolve_data_dir(self.config.data_dir))
-        self._query_pub = self.create_publisher(Query, "/preference/pending_query", LATCHED)
-        self._answer_pub = self.create_publisher(Preference, "/preference/answers", 100)
-        self._model_pub = self.create_publisher(RewardModel, "/reward_model", LATCHED)
+        self._query_pub = self.create_publisher(Query, names.PENDING_QUERY, LATCHED)
+        self._answer_pub = self.create_publisher(Preference, names.ANSWERS, 100)
+        self._model_pub = self.create_publisher(RewardModel, names.REWARD_MODEL, LATCHED)
         try:  # trains in a worker thread, so the services answer while it trains
             self.service = PreferenceService(self.config.obs_dim, self.config.n_actions, collector_cfg,
                                              np.random.default_rng(self.config.seed), store_path,
@@ -79,10 +80,10 @@ class PreferenceNode(Node):
             self.get_logger().fatal(str(exc))
             raise SystemExit(f"preference node: {exc}") from exc
         self.method = collector_cfg.method
-        self.create_subscription(Transition, "/policy/transition", self._on_transition, 100)
-        self.create_service(GetQuery, "/preference/get_query", self._on_get_query)
-        self.create_service(SubmitPreference, "/preference/submit", self._on_submit)
-        self.create_service(GetStatus, "/preference/status", self._on_status)
+        self.create_subscription(Transition, names.TRANSITION, self._on_transition, 100)
+        self.create_service(GetQuery, names.GET_QUERY, self._on_get_query)
+        self.create_service(SubmitPreference, names.SUBMIT, self._on_submit)
+        self.create_service(GetStatus, names.STATUS, self._on_status)
         Diagnostics(self, self._diagnostics)
         self._query_pub.publish(Query(available=False, method=self.method))
         self._log_resume(store_path, self.service.changed)
@@ -110,18 +111,8 @@ class PreferenceNode(Node):
 
     # -- messages in ------------------------------------------------------------------------------
     def _on_transition(self, msg: Transition) -> None:
-        n_obs = self.config.obs_dim
         try:
-            obs = finite_vector(msg.observation, n_obs, "observation")
-            if msg.action >= self.config.n_actions:
-                raise ValueError(f"action {msg.action} outside 0..{self.config.n_actions - 1}")
-            next_obs = finite_vector(msg.next_observation, n_obs, "next_observation") \
-                if len(msg.next_observation) else obs
-            joints = finite_vector(msg.joint_positions, 6, "joint_positions") if len(msg.joint_positions) else None
-            self.service.add_transition(
-                int(msg.episode), int(msg.step), obs, int(msg.action),
-                float(msg.true_reward) if msg.has_true_reward else None, next_obs=next_obs, joints=joints,
-                terminated=bool(msg.terminated), truncated=bool(msg.truncated))
+            self.service.add_transition(**transition_from_msg(msg, self.config.obs_dim, self.config.n_actions))
         except ValueError as exc:
             self.service.bad_transitions += 1
             self.get_logger().error(f"transition ignored: {exc}", throttle_duration_sec=5.0)

@@ -9,17 +9,17 @@ and equal thresholds follow B-Pref's margin, the mean return of recent episodes 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, fields
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 
-from seqrank_core.teachers import TEACHERS, TeacherConfig, make_teacher
+from seqrank_core.teachers import TEACHERS, RecentReturns, TeacherConfig, make_teacher
 from seqrank_interfaces.msg import EpisodeSummary
 from seqrank_interfaces.srv import GetQuery, SubmitPreference
 from seqrank_ros.conversions import segment_from_msg
+from seqrank_ros import names
 from seqrank_ros.node_utils import Diagnostics, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_episode_summary
@@ -60,12 +60,12 @@ class TeacherNode(Node):
             params[f.name] = float(self.get_parameter(f.name).value)
         self.teacher = make_teacher(self.config.teacher, **params)
         self.rng = np.random.default_rng(self.config.seed)
-        self._returns: deque[float] = deque(maxlen=self.config.margin_episodes)
+        self._returns = RecentReturns(self.config.margin_episodes)
         self._counts = {"answered": 0, "refused": 0, "skipped_no_rewards": 0, "bad_queries": 0,
                         "dropped_summaries": 0}
-        self._get = self.create_client(GetQuery, "/preference/get_query")
-        self._submit = self.create_client(SubmitPreference, "/preference/submit")
-        self.create_subscription(EpisodeSummary, "/policy/episode", self._on_episode, 10)
+        self._get = self.create_client(GetQuery, names.GET_QUERY)
+        self._submit = self.create_client(SubmitPreference, names.SUBMIT)
+        self.create_subscription(EpisodeSummary, names.EPISODE, self._on_episode, 10)
         self._in_flight = False
         self.create_timer(self.config.period, self._tick)
         Diagnostics(self, self._diagnostics)
@@ -75,7 +75,7 @@ class TeacherNode(Node):
         if msg.evaluation or not msg.has_true_return:  # not part of B-Pref's margin
             return
         try:
-            self._returns.append(check_episode_summary(msg))
+            self._returns.add(check_episode_summary(msg))
         except ValueError as exc:  # one corrupt summary must not move the skip/equal thresholds
             self._counts["dropped_summaries"] += 1
             self.get_logger().warning(f"/policy/episode dropped: {exc}", throttle_duration_sec=5.0)
@@ -99,9 +99,7 @@ class TeacherNode(Node):
                                           "teacher cannot answer it", throttle_duration_sec=10.0)
                 self._in_flight = False
                 return
-            if self._returns:
-                self.teacher.update_margin(float(np.mean(self._returns)), left.length,
-                                           self.config.max_episode_steps)
+            self._returns.apply(self.teacher, left.length, self.config.max_episode_steps)
             label = self.teacher.answer(left, right, self.rng)
             req = SubmitPreference.Request(query_id=res.query_id, label=int(label),
                                            source=f"teacher:{self.config.teacher}")
