@@ -21,6 +21,7 @@ from typing import Protocol
 
 import mujoco
 import numpy as np
+from mujoco import rollout
 from numpy.typing import ArrayLike, NDArray
 
 from seqrank_core.robot import HOME_Q, JOINT_NAMES, WORKSPACE_CENTER
@@ -31,6 +32,13 @@ from sim.scene import BLOCK_BODY, TABLE_Z, TARGET_BODY, TOOL_BODY, SceneConfig, 
 __all__ = ["SpawnConfig", "TrajectoryLike", "SimArm", "yaw_from_quat"]
 
 FloatArray = NDArray[np.float64]
+
+#: Runs of controls longer than this are stepped through ``mujoco.rollout`` (C loop).
+_ROLLOUT_MIN_STEPS = 16
+_FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+#: What rollout sets every step: the controls and the target marker (rollout resets the rest).
+_CTRL_STATE = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS
+               | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
 
 
 class TrajectoryLike(Protocol):
@@ -128,6 +136,13 @@ class SimArm:
         self._ff_ratio = kv / kp
         self._delay_steps = int(round(self.profile.actuation_latency / self.model.opt.timestep))
         self._pending = np.empty((0, 6))
+        self._act_slice = (slice(int(self._act[0]), int(self._act[0]) + 6)
+                           if np.array_equal(self._act, np.arange(self._act[0], self._act[0] + 6)) else self._act)
+        self.physics_steps = 0
+        """MuJoCo steps taken since construction."""
+        self._ctrl_is_actuators = self.model.nu == 6 and isinstance(self._act_slice, slice)
+        self._state = np.empty(mujoco.mj_stateSize(self.model, _FULL_STATE))
+        self._rollout = rollout.Rollout(nthread=0)
         self.reset()
 
     # -- episode -------------------------------------------------------------------------------
@@ -219,52 +234,109 @@ class SimArm:
         self.follower.stop(self.time)
 
     def step(self, n: int = 1) -> None:
-        """Advance the physics by ``n`` steps, tracking the follower's setpoints."""
+        """Advance the physics by ``n`` steps of :attr:`timestep`, tracking the follower's setpoints."""
         if n <= 0:
             return
-        m, d = self.model, self.data
+        rows = self._controls(n)
+        if rows is None:
+            # Holding still: the same control for every step, let MuJoCo loop in C.
+            mujoco.mj_step(self.model, self.data, nstep=n)
+            self.physics_steps += n
+        else:
+            self._apply(rows)
+
+    def _controls(self, n: int) -> FloatArray | None:
+        """The actuator controls of the next ``n`` steps (shape ``(n, 6)``) through the delay line,
+        or ``None`` when the arm holds one setpoint for all of them (then it is in ``ctrl``)."""
+        d = self.data
         t0 = d.time
+        dt = self.model.opt.timestep
         if self.follower.done(t0):
             hold = self.follower.command(t0)[0]
             if self._pending.size == 0 or np.array_equal(self._pending, np.broadcast_to(hold, self._pending.shape)):
-                # Holding still: the same control for every step, let MuJoCo loop in C.
-                d.ctrl[self._act] = hold
-                mujoco.mj_step(m, d, nstep=n)
-                return
-        times = t0 + m.opt.timestep * np.arange(n)
+                d.ctrl[self._act_slice] = hold
+                return None
+        times = t0 + dt * np.arange(n)
         q_des, qd_des = self.follower.sample(times)
         ctrl = q_des + self._ff_ratio * qd_des
         if self._delay_steps:
             # Transport delay: the servos see what was commanded `actuation_latency` ago.
             ctrl = np.vstack([self._pending, ctrl])
             self._pending = ctrl[n:].copy()
-        act = self._act
-        for row in ctrl[:n]:
+        return ctrl[:n]
+
+    def _apply(self, rows: FloatArray) -> None:
+        """One physics step per control row.
+
+        Long runs go through ``mujoco.rollout`` (the same ``mj_step`` calls, looped in C) for all
+        but the last row; the last is stepped here so that ``MjData``'s derived quantities are
+        exactly those of a plain loop. Bit-identical to stepping every row in Python.
+        """
+        m, d, act = self.model, self.data, self._act_slice
+        n = len(rows)
+        if n > _ROLLOUT_MIN_STEPS and self._ctrl_is_actuators:
+            state = self._state
+            mujoco.mj_getState(m, d, state, _FULL_STATE)
+            controls = np.empty((1, n - 1, 6 + 7 * m.nmocap))
+            controls[0, :, :6] = rows[:-1]
+            controls[0, :, 6 : 6 + 3 * m.nmocap] = d.mocap_pos.reshape(-1)
+            controls[0, :, 6 + 3 * m.nmocap :] = d.mocap_quat.reshape(-1)
+            out, _ = self._rollout.rollout(
+                m, d, state[None], controls, control_spec=_CTRL_STATE,
+                initial_warmstart=d.qacc_warmstart[None].copy(),
+            )
+            mujoco.mj_setState(m, d, out[0, -1], _FULL_STATE)
+            rows = rows[-1:]
+        for row in rows:
             d.ctrl[act] = row
             mujoco.mj_step(m, d)
+        self.physics_steps += n
 
     def execute(self, trajectory: TrajectoryLike, settle_time: float = 0.2, max_settle_time: float = 1.0,
                 rest_speed: float = 0.002) -> int:
         """Run ``trajectory`` from now to its end, then let the scene settle; physics steps taken.
 
-        After the last point (plus the actuation delay) the arm holds for ``settle_time``, then
-        for up to ``max_settle_time`` in total until the block moves slower than ``rest_speed``
-        (m/s), so that the next observation sees the block at rest.
+        After the last point (plus the actuation delay) the arm holds for ``settle_time``; with
+        ``SceneConfig.early_settle`` the hold ends sooner, at the first 20 ms boundary where the
+        block moves slower than ``rest_speed`` (m/s) and every joint slower than
+        ``SceneConfig.arm_rest_speed``. While the block still moves faster than ``rest_speed`` it
+        goes on, up to ``max_settle_time`` in total, so that the next observation sees the block
+        at rest.
 
         Raises:
             ValueError: the follower refused the trajectory (nothing moved).
         """
         self.set_trajectory(trajectory.t, trajectory.q, trajectory.qd)
         dt = self.timestep
-        end = self.follower.end_time + self._delay_steps * dt + settle_time
-        n = max(0, int(math.ceil((end - self.time) / dt - 1e-9)))
-        self.step(n)
+        before = self.physics_steps
+        # The trajectory, until the servos have seen its last point (one sampling of it).
+        end = self.follower.end_time + self._delay_steps * dt
+        self.step(max(0, int(math.ceil((end - self.time) / dt - 1e-9))))
+        # Settle: hold for settle_time, or until block and arm are at rest.
+        settle = max(0, int(math.ceil(settle_time / dt - 1e-9)))
+        if self.scene.early_settle:
+            chunk = max(1, int(round(0.02 / dt)))
+            held = 0
+            while held < settle and not self._at_rest(rest_speed):
+                k = min(chunk, settle - held)
+                self.step(k)
+                held += k
+        else:
+            self.step(settle)
+            held = settle
+        # The block still slides: go on in 50 ms chunks, up to max_settle_time in total.
         extra = 0
         chunk = max(1, int(round(0.05 / dt)))
-        while extra * dt < max_settle_time - settle_time and self.block_speed() > rest_speed:
+        while (held + extra) * dt < max_settle_time and self.block_speed() > rest_speed:
             self.step(chunk)
             extra += chunk
-        return n + extra
+        return self.physics_steps - before
+
+    def _at_rest(self, rest_speed: float) -> bool:
+        """Block slower than ``rest_speed`` (m/s), every joint slower than ``arm_rest_speed``."""
+        if self.block_speed() > rest_speed:
+            return False
+        return float(np.max(np.abs(self.data.qvel[self._dofadr]))) < self.scene.arm_rest_speed
 
     # -- state ---------------------------------------------------------------------------------
     @property

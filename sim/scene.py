@@ -107,6 +107,16 @@ class SceneConfig:
     """Maximum line-search iterations per solver iteration."""
     elliptic_cones: bool = False
     """Elliptic friction cones (more exact, slower) instead of pyramidal ones."""
+    block_sleep: bool = True
+    """Let MuJoCo put the block to sleep while it rests untouched (``mjENBL_SLEEP``): a sleeping
+    block's table contacts are not solved, which makes the steps of the approach and the settle
+    cheaper; any contact with the arm (an actuated tree, which never sleeps) wakes it."""
+    sleep_tolerance: float = 1e-5
+    """Speed below which the block may fall asleep (MuJoCo's ``sleep_tolerance``)."""
+    early_settle: bool = True
+    """End the settle hold of ``SimArm.execute`` once block and arm are at rest."""
+    arm_rest_speed: float = 0.005
+    """Largest joint speed (rad/s) at which the arm counts as at rest for ``early_settle``."""
     joint_armature: float = 0.1
     """Reflected rotor inertia added to every arm joint (kg m^2); UR joints are geared ~100:1."""
     table_half_size: float = 0.75
@@ -123,6 +133,10 @@ class SceneConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.timestep) and 1e-4 <= self.timestep <= 0.01):
             raise ValueError(f"SceneConfig.timestep must lie in [1e-4, 0.01] s, got {self.timestep!r}")
+        for name in ("sleep_tolerance", "arm_rest_speed"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"SceneConfig.{name} must be finite and > 0, got {value!r}")
         if self.solver_iterations < 1 or self.ls_iterations < 1:
             raise ValueError(
                 "SceneConfig.solver_iterations and ls_iterations must be >= 1, got "
@@ -215,6 +229,10 @@ def _set_options(spec: mujoco.MjSpec, config: SceneConfig) -> None:
     opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
     opt.iterations = config.solver_iterations
     opt.ls_iterations = config.ls_iterations
+    if config.block_sleep:
+        # Only the block's tree may sleep: MuJoCo never puts an actuated tree (the arm) to sleep.
+        opt.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
+        opt.sleep_tolerance = config.sleep_tolerance
     spec.visual.global_.offwidth = 640
     spec.visual.global_.offheight = 480
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]

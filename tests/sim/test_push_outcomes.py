@@ -3,17 +3,25 @@
 ``data/push_outcomes.json`` holds the outcomes of the pushes of
 :func:`tests.sim.record_push_outcomes.push_set` (59 pushes: 44 ``nominal``, 15 ``real``,
 chained up to 3 per episode, the block at random yaws), recorded with the physics and planner
-as they were before the speed work (4 ms steps, 20 solver iterations, a fixed 0.2 s settle,
-the planner's original knot spacing). Re-running them now must give the same outcome
-distribution within these tolerances:
+as they were before the speed work (4 ms steps, no sleeping, a fixed 0.2 s settle, the
+planner's original IK and knots). Re-running them now must give the same outcomes within the
+scene's own discretisation noise.
 
-- the same pushes are made: at least 95 % of the recorded (episode, push) pairs recur with the
+How the tolerances were set: pushes hitting a rotated block on a corner are sensitive, so even
+an equally valid change of the physics moves some of them by millimetres. Changing the time step
+by -2.5 %, -1.25 %, +1.25 % and +2.5 % (3.9 to 4.1 ms) gave at worst: 96.6 % of the pushes
+matched, displacement difference median 0.83 mm, 90th percentile 3.24 mm, largest 6.98 mm;
+mean and std of the displacement length within 0.04 mm; rotation difference median 1.4 deg,
+largest 7.8 deg; every success verdict the same. The tolerances are about 1.3 to 1.5 times that
+floor (the distribution-level ones looser, at 0.5 mm); a 5 ms step (largest 27 mm) or an 8 ms
+step (std of the length off by 1.1 mm, 90th percentile 5.9 mm) fails them:
+
+- the same pushes are made: at least 93 % of the recorded (episode, push) pairs recur with the
   same heading bin (a push that lands differently can change the next greedy choice);
-- block displacement per push (after - before, the vector): median difference <= 1 mm, 90th
-  percentile <= 3 mm, largest <= 8 mm (pushes are 5 cm; rotated blocks hit on a corner are the
-  sensitive ones);
-- mean displacement length within 1 mm and its spread (std) within 1 mm of the fixture's;
-- block rotation per push: median difference <= 1 degree, largest <= 10 degrees;
+- block displacement per push (after - before, the vector): median difference <= 1.25 mm,
+  90th percentile <= 4 mm, largest <= 10 mm (pushes are 5 cm);
+- mean displacement length and its spread (std) each within 0.5 mm of the fixture's;
+- block rotation per push: median difference <= 2 degrees, largest <= 12 degrees;
 - success: the same verdict on at least 95 % of the pushes, and the success count within 2.
 """
 
@@ -29,10 +37,10 @@ from tests.sim.record_push_outcomes import DEFAULT_OUT, EPISODES, push_set
 
 FIXTURE: Path = DEFAULT_OUT
 
-MATCHED_FRACTION = 0.95
-DISP_MEDIAN, DISP_P90, DISP_MAX = 0.001, 0.003, 0.008
-DISP_MEAN, DISP_STD = 0.001, 0.001
-ROT_MEDIAN, ROT_MAX = math.radians(1.0), math.radians(10.0)
+MATCHED_FRACTION = 0.93
+DISP_MEDIAN, DISP_P90, DISP_MAX = 0.00125, 0.004, 0.010
+DISP_MEAN, DISP_STD = 0.0005, 0.0005
+ROT_MEDIAN, ROT_MAX = math.radians(2.0), math.radians(12.0)
 SUCCESS_AGREEMENT, SUCCESS_COUNT = 0.95, 2
 
 
