@@ -10,16 +10,13 @@ checkpoint is memory-mapped read-only, so its replay buffer is not read.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import shutil
-import sqlite3
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-from seqrank_cli.doctor import FAIL, OK, ROOT, WARN, Check
+from seqrank_cli._doctor_common import FAIL, OK, ROOT, WARN, Check
 
 _MIN_FREE, _LOW_FREE = 100 * 2**20, 2**30  # FAIL below 100 MiB free, WARN below 1 GiB
 
@@ -81,7 +78,7 @@ def _check_label_store(data_dir: Path) -> Check:
     in_use = f"; in use by {holder}" if holder else ""
     aside = f"mv {path.parent} {path.parent}.bad-{time.strftime('%Y%m%dT%H%M%S')}  (keeps it for recovery)"
     for _attempt in range(3):
-        summary, problem, kind = _read_store_copy(path, ls)
+        summary, problem, kind = ls.inspect(path)
         if problem is None or not holder:
             break
         time.sleep(0.2)  # a live writer may have checkpointed between our two copies: try again
@@ -103,55 +100,6 @@ def _check_label_store(data_dir: Path) -> Check:
                  f"{summary['answers']} answers, method {summary['method'] or 'not recorded yet'}, schema "
                  f"{summary['schema_version']}, {_plural(summary['sessions'], 'session')}, {summary['segments']} "
                  f"segments, reward model v{summary['reward_model_version']}{when}{in_use}", details=details)
-
-
-def _read_store_copy(path: Path, ls: Any) -> tuple[dict[str, Any] | None, str | None, str]:
-    """(summary, None, '') of a copy of the store and its WAL made in a temporary folder (deleted
-    after), or (None, problem, kind) with kind 'damaged', 'foreign' or 'newer'.
-
-    Never opened in place: even a read-only SQLite connection may create ``-wal``/``-shm`` files
-    beside a WAL database, and the live node's lock must not be touched.
-    """
-    with tempfile.TemporaryDirectory(prefix="seqrank-doctor-") as tmp:
-        copy = Path(tmp) / path.name
-        shutil.copyfile(path, copy)
-        if copy.stat().st_size == 0:
-            return {"empty": True}, None, ""
-        wal = path.with_name(path.name + "-wal")
-        if wal.is_file():
-            shutil.copyfile(wal, Path(tmp) / wal.name)
-        conn = sqlite3.connect(copy)
-        try:
-            check = conn.execute("PRAGMA quick_check").fetchone()[0]
-            if check != "ok":
-                return None, f"corrupt (SQLite quick_check: {check})", "damaged"
-            app_id = conn.execute("PRAGMA application_id").fetchone()[0]
-            version = conn.execute("PRAGMA user_version").fetchone()[0]
-            tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-            if app_id != ls.APPLICATION_ID:
-                if not tables:
-                    return {"empty": True}, None, ""
-                return None, (f"a SQLite file but not a seqrank label store (application_id "
-                              f"{app_id:#x}, tables {sorted(tables)})"), "foreign"
-            if version > ls.SCHEMA_VERSION:
-                return None, f"schema version {version}; this seqrank reads {ls.SCHEMA_VERSION}", "newer"
-            if version != ls.SCHEMA_VERSION or not ls._TABLES <= tables:  # what LabelStore requires
-                return None, f"incomplete (schema version {version}, tables {sorted(tables)})", "damaged"
-            meta = dict(conn.execute("SELECT key, value FROM meta"))
-            answers, sessions, last = conn.execute(
-                "SELECT COUNT(*), COUNT(DISTINCT session), MAX(wall_time) FROM answers").fetchone()
-            model = conn.execute("SELECT version FROM reward_model").fetchone()
-            state = conn.execute("SELECT value FROM state").fetchone()
-            pending = (json.loads(state[0]).get("pending") or {}).get("query_id") if state else None
-            method = json.loads(meta["config"]).get("method") if "config" in meta else None
-            return {"answers": answers, "sessions": sessions, "last_answer_time": last,
-                    "segments": conn.execute("SELECT COUNT(*) FROM segments").fetchone()[0],
-                    "method": method, "schema_version": version, "obs_dim": meta.get("obs_dim"),
-                    "reward_model_version": model[0] if model else 0, "pending_query_id": pending}, None, ""
-        except (sqlite3.Error, ValueError, KeyError, AttributeError) as exc:
-            return None, f"unreadable ({type(exc).__name__}: {exc})", "damaged"
-        finally:
-            conn.close()
 
 
 def _lock_holder(lock: Path) -> str:

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from seqrank_cli.doctor import FAIL, OK, ROOT, WARN, Check, version_of
+from seqrank_cli._doctor_common import FAIL, OK, ROOT, WARN, Check, version_of
 
 
 def check_ros(peer: DdsPeer | None, timeout: float) -> list[Check]:

@@ -17,9 +17,11 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
+
+from seqrank_cli._doctor_common import FAIL, OK, ROOT, WARN, Check, version_of  # noqa: F401 (re-exported)
 
 HELP = "check this machine's set-up (Python, ROS 2 + DDS, MuJoCo, data folder) and how to fix it"
 DESCRIPTION = (
@@ -31,26 +33,12 @@ DESCRIPTION = (
     "status 0 when nothing FAILs, else 1. Nothing on disk is changed."
 )
 
-ROOT = Path(__file__).resolve().parents[1]
-OK, WARN, FAIL = "OK", "WARN", "FAIL"
 GROUPS = ("python", "ros", "mujoco", "data", "browser")
 CHROMIUM = "/usr/bin/chromium"
 #: (import name, distribution name) of the packages every part of the project needs.
 CORE_PACKAGES = [("numpy", "numpy"), ("torch", "torch"), ("mujoco", "mujoco"), ("pinocchio", "pin"),
                  ("ruckig", "ruckig"), ("mcap", "mcap"), ("mcap_ros2", "mcap-ros2-support"),
                  ("rosbags", "rosbags"), ("gymnasium", "gymnasium"), ("yaml", "pyyaml")]
-
-
-@dataclass
-class Check:
-    """One line of the report."""
-
-    group: str
-    name: str
-    status: str
-    message: str
-    fix: str = ""
-    details: dict[str, Any] = field(default_factory=dict)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -187,15 +175,6 @@ def _lock_pins() -> dict[str, str]:
         if sep:
             pins[name.strip().lower().replace("_", "-")] = version.strip()
     return pins
-
-
-def version_of(dist: str) -> str:
-    """The installed version of a distribution."""
-    from importlib import metadata
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return "(version unknown)"
 
 
 # ---------------------------------------------------------------------------------------- MuJoCo

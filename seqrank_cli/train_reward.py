@@ -36,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from seqrank_core.reward_model import RewardModel, RewardModelConfig
+    from seqrank_core.task import N_ACTIONS
     from seqrank_ros.bag_preferences import load_answers, rebuild_pairs
     from seqrank_ros.bagfile import BagError
 
@@ -54,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     order = rng.permutation(data.n_pairs)
     n_hold = min(int(round(args.holdout_fraction * data.n_pairs)), data.n_pairs - 1)
     obs_dim = int(data.observations.shape[-1])
-    model = RewardModel(obs_dim, 8, RewardModelConfig(hidden=args.hidden, max_epochs=args.epochs),
+    model = RewardModel(obs_dim, N_ACTIONS, RewardModelConfig(hidden=args.hidden, max_epochs=args.epochs),
                         seed=args.seed)
     held = data.subset(order[:n_hold]) if n_hold else None
     report = model.train(data.subset(order[n_hold:]), rng, held)

@@ -135,7 +135,9 @@ def run_data_dir(explicit: str | None, run_dir: Path, environ: dict[str, str] | 
     """The data folder of a run: ``--data-dir``, else ``$SEQRANK_DATA_DIR``, else ``<run dir>/data``
     (absolute, so every node resolves the same folder)."""
     env = os.environ if environ is None else environ
-    return Path(explicit or env.get("SEQRANK_DATA_DIR") or run_dir / "data").expanduser().resolve()
+    from seqrank_core.paths import DATA_DIR_ENV
+
+    return Path(explicit or env.get(DATA_DIR_ENV) or run_dir / "data").expanduser().resolve()
 
 
 def run(args: argparse.Namespace) -> int:

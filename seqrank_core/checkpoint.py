@@ -29,7 +29,6 @@ import dataclasses
 import json
 import os
 import zipfile
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -38,6 +37,7 @@ import numpy as np
 import torch
 
 from seqrank_core.dqn import DQNAgent, read_dqn_state
+from seqrank_core.paths import DATA_DIR_ENV, resolve_data_dir  # noqa: F401 (re-exported: the data folder's owner)
 
 __all__ = [
     "CheckpointError",
@@ -59,7 +59,6 @@ __all__ = [
 
 FORMAT = "seqrank-policy-checkpoint"
 VERSION = 1
-DATA_DIR_ENV = "SEQRANK_DATA_DIR"
 
 
 class CheckpointError(RuntimeError):
@@ -90,20 +89,6 @@ class PolicyProgress:
         for f in dataclasses.fields(self):
             if getattr(self, f.name) < 0:
                 raise ValueError(f"{f.name} must be >= 0, got {getattr(self, f.name)!r}")
-
-
-def resolve_data_dir(explicit: str | os.PathLike[str] = "", environ: Mapping[str, str] | None = None) -> Path:
-    """The folder durable state lives in: ``explicit``, else ``$SEQRANK_DATA_DIR``, else
-    ``$XDG_DATA_HOME/seqrank`` (``~/.local/share/seqrank`` when XDG_DATA_HOME is unset, empty or
-    relative, as the XDG base-directory spec says)."""
-    env = os.environ if environ is None else environ
-    if str(explicit):
-        return Path(explicit).expanduser()
-    if env.get(DATA_DIR_ENV):
-        return Path(env[DATA_DIR_ENV]).expanduser()
-    xdg = env.get("XDG_DATA_HOME", "")
-    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path(env.get("HOME") or Path.home()) / ".local" / "share"
-    return base / "seqrank"
 
 
 def policy_checkpoint_path(data_dir: str | os.PathLike[str]) -> Path:

@@ -49,6 +49,7 @@ __all__ = [
     "LabelStore",
     "LabelStoreError",
     "StoredAnswer",
+    "inspect",
     "label_store_path",
 ]
 
@@ -448,6 +449,62 @@ class LabelStore:
                            _array(joints, "<f4", (length, 6)))
         except ValueError as exc:
             raise LabelStoreError(f"segment {sid} in {self.path} is damaged: {exc}") from exc
+
+
+def inspect(path: str | Path) -> tuple[dict[str, Any] | None, str | None, str]:
+    """Read-only look at a label store (``seqrank doctor``): ``(summary, None, '')`` of a copy
+    of the store and its WAL made in a temporary folder (deleted after), or ``(None, problem,
+    kind)`` with kind 'damaged', 'foreign' or 'newer'. ``summary`` holds the answer, session
+    and segment counts, the last answer's time, the method, schema version, obs_dim, reward
+    model version and pending query id (``{"empty": True}`` for an empty file).
+
+    Never opened in place: even a read-only SQLite connection may create ``-wal``/``-shm`` files
+    beside a WAL database, and the live node's lock must not be touched.
+    """
+    import shutil
+    import tempfile
+
+    path = Path(path)
+    with tempfile.TemporaryDirectory(prefix="seqrank-inspect-") as tmp:
+        copy = Path(tmp) / path.name
+        shutil.copyfile(path, copy)
+        if copy.stat().st_size == 0:
+            return {"empty": True}, None, ""
+        wal = path.with_name(path.name + "-wal")
+        if wal.is_file():
+            shutil.copyfile(wal, Path(tmp) / wal.name)
+        conn = sqlite3.connect(copy)
+        try:
+            check = conn.execute("PRAGMA quick_check").fetchone()[0]
+            if check != "ok":
+                return None, f"corrupt (SQLite quick_check: {check})", "damaged"
+            app_id = conn.execute("PRAGMA application_id").fetchone()[0]
+            version = conn.execute("PRAGMA user_version").fetchone()[0]
+            tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+            if app_id != APPLICATION_ID:
+                if not tables:
+                    return {"empty": True}, None, ""
+                return None, (f"a SQLite file but not a seqrank label store (application_id "
+                              f"{app_id:#x}, tables {sorted(tables)})"), "foreign"
+            if version > SCHEMA_VERSION:
+                return None, f"schema version {version}; this seqrank reads {SCHEMA_VERSION}", "newer"
+            if version != SCHEMA_VERSION or not _TABLES <= tables:  # what LabelStore requires
+                return None, f"incomplete (schema version {version}, tables {sorted(tables)})", "damaged"
+            meta = dict(conn.execute("SELECT key, value FROM meta"))
+            answers, sessions, last = conn.execute(
+                "SELECT COUNT(*), COUNT(DISTINCT session), MAX(wall_time) FROM answers").fetchone()
+            model = conn.execute("SELECT version FROM reward_model").fetchone()
+            state = conn.execute("SELECT value FROM state").fetchone()
+            pending = (json.loads(state[0]).get("pending") or {}).get("query_id") if state else None
+            method = json.loads(meta["config"]).get("method") if "config" in meta else None
+            return {"answers": answers, "sessions": sessions, "last_answer_time": last,
+                    "segments": conn.execute("SELECT COUNT(*) FROM segments").fetchone()[0],
+                    "method": method, "schema_version": version, "obs_dim": meta.get("obs_dim"),
+                    "reward_model_version": model[0] if model else 0, "pending_query_id": pending}, None, ""
+        except (sqlite3.Error, ValueError, KeyError, AttributeError) as exc:
+            return None, f"unreadable ({type(exc).__name__}: {exc})", "damaged"
+        finally:
+            conn.close()
 
 
 def _diff(stored: dict[str, Any], current: dict[str, Any], prefix: str = "") -> list[str]:

@@ -1,5 +1,14 @@
 """ament_python package of the seqrank-ur5 nodes (built by colcon from setup.sh)."""
+import importlib.util
+import os
+
 from setuptools import find_packages, setup
+
+# The node registry is pure data: load the file itself, not the package (not installed yet).
+_spec = importlib.util.spec_from_file_location(
+    "seqrank_ros_registry", os.path.join(os.path.dirname(os.path.abspath(__file__)), "seqrank_ros", "registry.py"))
+registry = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(registry)
 
 package_name = "seqrank_ros"
 
@@ -22,15 +31,8 @@ setup(
     description="Thin ROS 2 nodes over seqrank_core and sim.",
     license="Apache-2.0",
     entry_points={
-        # Every node executable is listed here (ros2/examples style); `seqrank up` starts them
-        # as `python -m seqrank_ros.<module>` so no ros2cli is needed.
-        "console_scripts": [
-            "sim_node = seqrank_ros.sim_node:main",
-            "motion_node = seqrank_ros.motion_node:main",
-            "policy_node = seqrank_ros.policy_node:main",
-            "preference_node = seqrank_ros.preference_node:main",
-            "teacher_node = seqrank_ros.teacher_node:main",
-            "console_node = seqrank_ros.console_node:main",
-        ],
+        # Every node executable comes from the one registry (seqrank_ros/registry.py), which the
+        # launcher reads too; `seqrank up` starts them as `python -m <module>` (no ros2cli needed).
+        "console_scripts": registry.console_scripts(),
     },
 )

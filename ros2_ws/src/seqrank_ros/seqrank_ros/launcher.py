@@ -29,18 +29,13 @@ from typing import Callable
 
 import yaml
 
-#: Node name -> module (``python -m``). All nodes that exist in this checkout run by default.
-NODE_MODULES: dict[str, str] = {
-    "sim": "seqrank_ros.sim_node",
-    "motion": "seqrank_ros.motion_node",
-    "policy": "seqrank_ros.policy_node",
-    "preference": "seqrank_ros.preference_node",
-    "teacher": "seqrank_ros.teacher_node",
-    "recorder": "seqrank_ros.recorder",
-    "console": "seqrank_ros.console_node",
-}
-#: Nodes started when --nodes is not given (the console serves a web page: opt in).
-DEFAULT_NODES = ("sim", "motion", "policy", "preference", "teacher", "recorder")
+from seqrank_core.paths import DATA_DIR_ENV  # noqa: E402 (the data folder has one owner)
+from seqrank_ros.registry import DEFAULT_NODES, NODES, UP_NODES  # noqa: E402
+
+#: Node name -> module (``python -m``), from the one registry (``seqrank_ros.registry``). All
+#: nodes that exist in this checkout run by default.
+NODE_MODULES: dict[str, str] = {name: NODES[name][0] for name in UP_NODES}
+__all__ = ["DEFAULT_NODES", "NODE_MODULES", "Launcher", "available_nodes", "build_params"]
 
 
 def available_nodes() -> list[str]:
@@ -109,9 +104,9 @@ class Launcher:
         self.params_file, self.log_dir = params_file, log_dir
         self.env = dict(os.environ if env is None else env)
         if data_dir is not None:
-            self.env["SEQRANK_DATA_DIR"] = str(data_dir)
+            self.env[DATA_DIR_ENV] = str(data_dir)
         #: SEQRANK_DATA_DIR of every node (None: each node's own default)
-        self.data_dir: str | None = self.env.get("SEQRANK_DATA_DIR")
+        self.data_dir: str | None = self.env.get(DATA_DIR_ENV)
         self.max_restarts, self.restart_window, self.grace = max_restarts, restart_window, grace
         self.echo = echo
         self.failed: str | None = None

@@ -1,0 +1,28 @@
+"""The one registry of node entry points: ``setup.py``'s console scripts, the launcher behind
+``seqrank up`` and the tests read it (pure data; importing it loads nothing).
+
+Each entry: launcher name -> (module run as ``python -m``, console-script name). The recorder
+and the player are nodes too (a player is started by ``seqrank bag play``, not by ``up``).
+"""
+
+from __future__ import annotations
+
+NODES: dict[str, tuple[str, str]] = {
+    "sim": ("seqrank_ros.sim_node", "sim_node"),
+    "motion": ("seqrank_ros.motion_node", "motion_node"),
+    "policy": ("seqrank_ros.policy_node", "policy_node"),
+    "preference": ("seqrank_ros.preference_node", "preference_node"),
+    "teacher": ("seqrank_ros.teacher_node", "teacher_node"),
+    "recorder": ("seqrank_ros.recorder", "recorder_node"),
+    "console": ("seqrank_ros.console_node", "console_node"),
+    "player": ("seqrank_ros.player", "player_node"),
+}
+#: Nodes ``seqrank up`` may start (the player replays a bag instead of a live suite).
+UP_NODES = tuple(n for n in NODES if n != "player")
+#: Nodes started when ``--nodes`` is not given (the console serves a web page: opt in).
+DEFAULT_NODES = ("sim", "motion", "policy", "preference", "teacher", "recorder")
+
+
+def console_scripts() -> list[str]:
+    """``setup.py`` entry points: ``<script> = <module>:main`` for every node."""
+    return [f"{script} = {module}:main" for module, script in NODES.values()]
