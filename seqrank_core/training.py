@@ -133,6 +133,9 @@ class TrainConfig:
     """Include the DQN replay in checkpoints (needed to resume; about 2 MB per 20k steps)."""
     torch_threads: int = 1
     """torch.set_num_threads for the run (1: small nets, and seeds run in parallel)."""
+    eval_workers: int = 1
+    """Processes that run the greedy evaluations beside training (1: on a second core; 0: inline,
+    between steps). Either way an evaluation sees the policy as it was at its step."""
     dqn: DQNConfig = field(default_factory=DQNConfig)
     """DQN hyper-parameters (CLI: ``--dqn-*``)."""
     reward_model: RewardModelConfig = field(default_factory=RewardModelConfig)
@@ -151,7 +154,7 @@ class TrainConfig:
             raise ValueError(
                 f"reward_normalization must be one of {REWARD_NORMALIZATIONS}, got {self.reward_normalization!r}"
             )
-        for name in ("feedback_budget", "feedback_start", "eval_interval", "checkpoint_interval"):
+        for name in ("feedback_budget", "feedback_start", "eval_interval", "checkpoint_interval", "eval_workers"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         for name in ("feedback_interval", "answers_per_session", "max_episode_steps", "success_window",
@@ -235,6 +238,110 @@ def evaluate(agent: DQNAgent, env: Any, episodes: int, base_seed: int) -> dict[s
         lengths.append(length)
     return {"success_rate": wins / episodes, "mean_true_return": float(np.mean(returns)),
             "mean_length": float(np.mean(lengths))}
+
+
+class GreedyPolicy:
+    """A frozen copy of a Q-network that acts greedily (what an evaluation needs; picklable)."""
+
+    def __init__(self, agent: DQNAgent) -> None:
+        self.obs_dim, self.n_actions = agent.obs_dim, agent.n_actions
+        self.hidden_sizes = agent.config.hidden_sizes
+        self.weights = {k: v.detach().clone() for k, v in agent.q_network.state_dict().items()}
+        self._net = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k != "_net"} | {"_net": None}
+
+    def greedy_action(self, obs: np.ndarray) -> int:
+        if self._net is None:
+            from seqrank_core.dqn import QNetwork
+
+            self._net = QNetwork(self.obs_dim, self.n_actions, self.hidden_sizes)
+            self._net.load_state_dict(self.weights)
+        with torch.no_grad():
+            q = self._net(torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1))
+        return int(q.argmax(dim=1).item())
+
+
+def _evaluation_worker(conn: Any, env_factory: EnvFactory, profile: str, seed: int) -> None:
+    """Runs greedy evaluations for :class:`_Evaluations` in its own process (one core)."""
+    import traceback
+
+    torch.set_num_threads(1)
+    env = env_factory(profile=profile, seed=seed)
+    try:
+        while True:
+            job = conn.recv()
+            if job is None:
+                return
+            step, policy, episodes, base_seed = job
+            try:
+                conn.send((step, evaluate(policy, env, episodes, base_seed), None))
+            except Exception:  # noqa: BLE001 -- reported to the trainer, which raises it
+                conn.send((step, None, traceback.format_exc()))
+    except (EOFError, KeyboardInterrupt):
+        return
+    finally:
+        env.close()
+
+
+class _Evaluations:
+    """Greedy evaluations of snapshots of the policy, beside training in a worker process
+    (``workers=1``, the second core) or inline (``workers=0``). Each evaluation sees the Q-network
+    as it was when it was submitted and resets its own env to fixed seeds, so both modes give the
+    same figures; only the wall time differs."""
+
+    def __init__(self, workers: int, env_factory: EnvFactory, profile: str, seed: int) -> None:
+        self.results: list[dict[str, Any]] = []
+        self._pending = 0
+        self._proc = self._conn = self._env = None
+        if workers:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")  # never fork a process that holds torch's threads
+            self._conn, child = ctx.Pipe()
+            self._proc = ctx.Process(target=_evaluation_worker, args=(child, env_factory, profile, seed),
+                                     name="seqrank-eval", daemon=True)
+            self._proc.start()
+            child.close()
+        else:
+            self._env = env_factory(profile=profile, seed=seed)
+
+    def submit(self, step: int, agent: DQNAgent, episodes: int, base_seed: int) -> None:
+        policy = GreedyPolicy(agent)
+        if self._conn is None:
+            self.results.append({"step": step, **evaluate(policy, self._env, episodes, base_seed)})
+            return
+        self._conn.send((step, policy, episodes, base_seed))
+        self._pending += 1
+
+    def collect(self, wait: bool = False) -> list[dict[str, Any]]:
+        """Finished evaluations so far, in step order (all of them with ``wait``)."""
+        while self._conn is not None and self._pending and (wait or self._conn.poll()):
+            try:
+                step, result, error = self._conn.recv()
+            except EOFError as exc:
+                raise RuntimeError(f"the evaluation worker died (exit code {self._proc.exitcode})") from exc
+            self._pending -= 1
+            if error:
+                raise RuntimeError(f"evaluation at step {step} failed in the worker:\n{error}")
+            self.results.append({"step": step, **result})
+        self.results.sort(key=lambda r: r["step"])
+        return self.results
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+        if self._proc is not None:
+            try:
+                self._conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+            self._proc.join(10.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join()
+            self._conn.close()
 
 
 def reward_accuracy(collector: PreferenceCollector, rng: np.random.Generator, n_pairs: int = 2_000) -> float:
@@ -368,131 +475,136 @@ def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: 
     agent_rng, collector_rng, teacher_rng = (np.random.default_rng(s) for s in seeds)
 
     env = env_factory(profile=config.profile, seed=config.seed)
-    eval_env = env_factory(profile=config.profile, seed=config.seed + 1)
-    eval_seed = eval_base_seed(config.seed)
-    obs_dim, n_actions = int(env.observation_space.shape[0]), int(env.action_space.n)
+    evaluations = _Evaluations(min(config.eval_workers, 1), env_factory, config.profile, config.seed + 1)
+    try:
+        eval_seed = eval_base_seed(config.seed)
+        obs_dim, n_actions = int(env.observation_space.shape[0]), int(env.action_space.n)
 
-    dqn_config, init_state = config.dqn, None
-    if config.init:
-        init_state, dqn_config = _load_init(dqn_config, config.init)
-    learner = ActingLearner(obs_dim, n_actions, config.learner_config(), dqn_config, rng=agent_rng)
-    agent = learner.agent
-    if init_state is not None:
-        learner.start_from(init_state, load_replay=config.init_replay)
+        dqn_config, init_state = config.dqn, None
+        if config.init:
+            init_state, dqn_config = _load_init(dqn_config, config.init)
+        learner = ActingLearner(obs_dim, n_actions, config.learner_config(), dqn_config, rng=agent_rng)
+        agent = learner.agent
+        if init_state is not None:
+            learner.start_from(init_state, load_replay=config.init_replay)
 
-    learned = config.reward == "learned"
-    service = teacher = None
-    returns = RecentReturns(10)
-    if learned:
-        # A new collector means a freshly initialised reward model, also when fine-tuning (paper).
-        # In memory: a run's answers live in its checkpoint, not in a label store.
-        service = PreferenceService(obs_dim, n_actions, config.collector_config(), collector_rng)
-        teacher = make_teacher(config.teacher, **config.teacher_overrides())
-    collector = service.collector if service else None
+        learned = config.reward == "learned"
+        service = teacher = None
+        returns = RecentReturns(10)
+        if learned:
+            # A new collector means a freshly initialised reward model, also when fine-tuning (paper).
+            # In memory: a run's answers live in its checkpoint, not in a label store.
+            service = PreferenceService(obs_dim, n_actions, config.collector_config(), collector_rng)
+            teacher = make_teacher(config.teacher, **config.teacher_overrides())
+        collector = service.collector if service else None
 
-    metrics: dict[str, Any] = {
-        "config": config.to_dict(), "obs_dim": obs_dim, "n_actions": n_actions,
-        "episodes": {k: [] for k in ("step", "success", "true_return", "length", "answers", "pairs",
-                                     "reward_model_version", "reward_heldout_accuracy")},
-        "evaluations": [], "reward_updates": [], "summary": {},
-    }
-    timing = metrics["timing"] = {"env_s": 0.0, "dqn_s": 0.0, "feedback_s": 0.0, "eval_s": 0.0}
-    recent = deque(maxlen=config.success_window)
-    answers, pairs, heldout = 0, 0, math.nan
-    episode, ep_step, ep_return = 0, 0, 0.0
-    start = time.perf_counter()
-    obs, _ = env.reset(seed=config.seed)
-    bar = tqdm(total=config.steps, disable=not progress, dynamic_ncols=True, mininterval=0.5,
-               desc=f"train {config.reward}/{config.method}")
+        metrics: dict[str, Any] = {
+            "config": config.to_dict(), "obs_dim": obs_dim, "n_actions": n_actions,
+            "episodes": {k: [] for k in ("step", "success", "true_return", "length", "answers", "pairs",
+                                         "reward_model_version", "reward_heldout_accuracy")},
+            "evaluations": [], "reward_updates": [], "summary": {},
+        }
+        timing = metrics["timing"] = {"env_s": 0.0, "dqn_s": 0.0, "feedback_s": 0.0, "eval_s": 0.0}
+        recent = deque(maxlen=config.success_window)
+        answers, pairs, heldout = 0, 0, math.nan
+        episode, ep_step, ep_return = 0, 0, 0.0
+        start = time.perf_counter()
+        obs, _ = env.reset(seed=config.seed)
+        bar = tqdm(total=config.steps, disable=not progress, dynamic_ncols=True, mininterval=0.5,
+                   desc=f"train {config.reward}/{config.method}")
 
-    for step in range(1, config.steps + 1):
-        # 1. act, push, store, learn (the learner's own rule for when the DQN may learn).
+        for step in range(1, config.steps + 1):
+            # 1. act, push, store, learn (the learner's own rule for when the DQN may learn).
+            t0 = time.perf_counter()
+            action = learner.act(obs)
+            next_obs, _, terminated, truncated, info = env.step(action)
+            t1 = time.perf_counter()
+            true_reward = float(info["true_reward"])
+            learner.observe(obs, action, next_obs, terminated, true_reward)
+            t2 = time.perf_counter()
+            ep_step, ep_return = ep_step + 1, ep_return + true_reward
+            # 2. the step reaches the preference service, as /policy/transition does.
+            if learned:
+                service.add_transition(episode, ep_step - 1, obs, action, true_reward, next_obs=next_obs,
+                                       terminated=terminated, truncated=truncated)
+            obs = next_obs
+            if terminated or truncated:
+                returns.add(ep_return)
+                recent.append(bool(info["success"]))
+                for key, value in (("step", step), ("success", bool(info["success"])), ("true_return", ep_return),
+                                   ("length", ep_step), ("answers", answers), ("pairs", pairs),
+                                   ("reward_model_version", learner.reward_model_version),
+                                   ("reward_heldout_accuracy", heldout)):
+                    metrics["episodes"][key].append(value)
+                episode, ep_step, ep_return = episode + 1, 0, 0.0
+                obs, _ = env.reset()
+                bar.set_postfix(success=f"{np.mean(recent):.2f}", answers=answers, pairs=pairs, refresh=False)
+
+            # 3. the teacher answers every query the service's schedule offers now; 4. a new
+            # reward model relabels the replay, as /reward_model does in the policy node.
+            if learned:
+                while True:
+                    returns.apply(teacher, config.segment_length, config.max_episode_steps)
+                    result = service.answer_with(teacher, teacher_rng)
+                    if result is None:
+                        break
+                    assert result.accepted, result.message  # the trainer only answers the pending query
+                if service.reward_model_version != learner.reward_model_version:
+                    status = service.status()
+                    answers, pairs, heldout = status.feedback_count, status.pair_count, status.heldout_accuracy
+                    update = learner.set_reward_model(service.reward_model, service.reward_model_version)
+                    metrics["reward_updates"].append({
+                        "step": step, "version": learner.reward_model_version, "answers": answers, "pairs": pairs,
+                        "train_accuracy": status.train_accuracy, "heldout_accuracy": heldout, **update})
+                    bar.set_postfix(success=f"{np.mean(recent) if recent else 0:.2f}", answers=answers,
+                                    pairs=pairs, refresh=False)
+                elif service.collector.feedback_count != answers:
+                    answers, pairs = service.collector.feedback_count, service.collector.pair_count
+            t4 = time.perf_counter()
+            if on_step is not None:
+                on_step(step, learner, service)
+            if config.eval_interval and step % config.eval_interval == 0 and step < config.steps:
+                evaluations.submit(step, agent, config.eval_episodes, eval_seed)
+            if config.checkpoint_interval and step % config.checkpoint_interval == 0 and step < config.steps:
+                metrics["evaluations"] = list(evaluations.collect())
+                _save_checkpoint(out / "checkpoints" / f"step_{step:06d}.pt", agent, collector, config, step, metrics)
+            t5 = time.perf_counter()
+            timing["env_s"] += t1 - t0
+            timing["dqn_s"] += t2 - t1
+            timing["feedback_s"] += t4 - t2
+            timing["eval_s"] += t5 - t4
+            bar.update(1)
+        bar.close()
+
         t0 = time.perf_counter()
-        action = learner.act(obs)
-        next_obs, _, terminated, truncated, info = env.step(action)
-        t1 = time.perf_counter()
-        true_reward = float(info["true_reward"])
-        learner.observe(obs, action, next_obs, terminated, true_reward)
-        t2 = time.perf_counter()
-        ep_step, ep_return = ep_step + 1, ep_return + true_reward
-        # 2. the step reaches the preference service, as /policy/transition does.
-        if learned:
-            service.add_transition(episode, ep_step - 1, obs, action, true_reward, next_obs=next_obs,
-                                   terminated=terminated, truncated=truncated)
-        obs = next_obs
-        if terminated or truncated:
-            returns.add(ep_return)
-            recent.append(bool(info["success"]))
-            for key, value in (("step", step), ("success", bool(info["success"])), ("true_return", ep_return),
-                               ("length", ep_step), ("answers", answers), ("pairs", pairs),
-                               ("reward_model_version", learner.reward_model_version),
-                               ("reward_heldout_accuracy", heldout)):
-                metrics["episodes"][key].append(value)
-            episode, ep_step, ep_return = episode + 1, 0, 0.0
-            obs, _ = env.reset()
-            bar.set_postfix(success=f"{np.mean(recent):.2f}", answers=answers, pairs=pairs, refresh=False)
-
-        # 3. the teacher answers every query the service's schedule offers now; 4. a new
-        # reward model relabels the replay, as /reward_model does in the policy node.
-        if learned:
-            while True:
-                returns.apply(teacher, config.segment_length, config.max_episode_steps)
-                result = service.answer_with(teacher, teacher_rng)
-                if result is None:
-                    break
-                assert result.accepted, result.message  # the trainer only answers the pending query
-            if service.reward_model_version != learner.reward_model_version:
-                status = service.status()
-                answers, pairs, heldout = status.feedback_count, status.pair_count, status.heldout_accuracy
-                update = learner.set_reward_model(service.reward_model, service.reward_model_version)
-                metrics["reward_updates"].append({
-                    "step": step, "version": learner.reward_model_version, "answers": answers, "pairs": pairs,
-                    "train_accuracy": status.train_accuracy, "heldout_accuracy": heldout, **update})
-                bar.set_postfix(success=f"{np.mean(recent) if recent else 0:.2f}", answers=answers,
-                                pairs=pairs, refresh=False)
-            elif service.collector.feedback_count != answers:
-                answers, pairs = service.collector.feedback_count, service.collector.pair_count
-        t4 = time.perf_counter()
-        if on_step is not None:
-            on_step(step, learner, service)
-        if config.eval_interval and step % config.eval_interval == 0 and step < config.steps:
-            metrics["evaluations"].append(
-                {"step": step, **evaluate(agent, eval_env, config.eval_episodes, eval_seed)})
-        if config.checkpoint_interval and step % config.checkpoint_interval == 0 and step < config.steps:
-            _save_checkpoint(out / "checkpoints" / f"step_{step:06d}.pt", agent, collector, config, step, metrics)
-        t5 = time.perf_counter()
-        timing["env_s"] += t1 - t0
-        timing["dqn_s"] += t2 - t1
-        timing["feedback_s"] += t4 - t2
-        timing["eval_s"] += t5 - t4
-        bar.update(1)
-    bar.close()
-
-    t0 = time.perf_counter()
-    final = evaluate(agent, eval_env, config.final_eval_episodes, eval_seed)
-    metrics["evaluations"].append({"step": config.steps, **final})
-    timing["eval_s"] += time.perf_counter() - t0
-    timing["total_s"] = time.perf_counter() - start
-    status = service.status() if service else None
-    metrics["summary"] = {
-        "steps": config.steps, "episodes": episode, "wall_time_s": timing["total_s"],
-        "final_success_rate": final["success_rate"], "final_mean_true_return": final["mean_true_return"],
-        "final_mean_length": final["mean_length"],
-        "reward_accuracy": reward_accuracy(collector, np.random.default_rng(config.seed + 7)) if collector
-        else math.nan,
-        "train_success_rate_window": float(np.mean(recent)) if recent else math.nan,
-        "answers": status.feedback_count if status else 0, "pairs": status.pair_count if status else 0,
-        "efficiency": status.efficiency if status else math.nan,
-        "reward_model_version": learner.reward_model_version,
-        "reward_train_accuracy": status.train_accuracy if status else math.nan,
-        "reward_heldout_accuracy": status.heldout_accuracy if status else math.nan,
-    }
-    metrics = _json_safe(metrics)
-    _save_checkpoint(out / "checkpoint.pt", agent, collector, config, config.steps, metrics)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    write_learning_curve(metrics, out / "learning_curve.png")
-    if service is not None:
-        service.close()
-    env.close()
-    eval_env.close()
+        evaluations.submit(config.steps, agent, config.final_eval_episodes, eval_seed)
+        metrics["evaluations"] = list(evaluations.collect(wait=True))
+        evaluations.close()
+        final = metrics["evaluations"][-1]
+        timing["eval_s"] += time.perf_counter() - t0
+        timing["total_s"] = time.perf_counter() - start
+        status = service.status() if service else None
+        metrics["summary"] = {
+            "steps": config.steps, "episodes": episode, "wall_time_s": timing["total_s"],
+            "final_success_rate": final["success_rate"], "final_mean_true_return": final["mean_true_return"],
+            "final_mean_length": final["mean_length"],
+            "reward_accuracy": reward_accuracy(collector, np.random.default_rng(config.seed + 7)) if collector
+            else math.nan,
+            "train_success_rate_window": float(np.mean(recent)) if recent else math.nan,
+            "answers": status.feedback_count if status else 0, "pairs": status.pair_count if status else 0,
+            "efficiency": status.efficiency if status else math.nan,
+            "reward_model_version": learner.reward_model_version,
+            "reward_train_accuracy": status.train_accuracy if status else math.nan,
+            "reward_heldout_accuracy": status.heldout_accuracy if status else math.nan,
+        }
+        metrics = _json_safe(metrics)
+        _save_checkpoint(out / "checkpoint.pt", agent, collector, config, config.steps, metrics)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+        write_learning_curve(metrics, out / "learning_curve.png")
+        if service is not None:
+            service.close()
+    finally:
+        evaluations.close()  # no worker outlives the run, also when it fails
+        env.close()
     return metrics
+

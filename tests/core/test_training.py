@@ -37,7 +37,7 @@ def _config(tmp_path: Path, **changes: Any) -> TrainConfig:
         steps=600, out_dir=str(tmp_path / "run"), feedback_start=100, feedback_interval=100,
         answers_per_session=5, feedback_budget=25, eval_interval=300, eval_episodes=5,
         final_eval_episodes=10, checkpoint_interval=300, success_window=10, dqn=_SMALL_DQN,
-        reward_model=RewardModelConfig(hidden=32, max_epochs=50),
+        reward_model=RewardModelConfig(hidden=32, max_epochs=50), eval_workers=0,
     )
     base.update(changes)
     return TrainConfig(**base)
@@ -198,3 +198,15 @@ def test_cli_refuses_bad_flag_value_with_message(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "seqrank_cli.main", "train", "--reward", "oracle",
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "'oracle'" in proc.stderr
+
+
+def test_evaluations_beside_training_equal_inline_ones(tmp_path: Path) -> None:
+    """The evaluation worker (a second core) sees the policy as it was at each evaluation step:
+    the same figures as evaluating inline, and the training itself is untouched by it."""
+    inline = train(_config(tmp_path / "a", reward="true", steps=500, eval_interval=200, eval_workers=0),
+                   env_factory=PointPushEnv, progress=False)
+    beside = train(_config(tmp_path / "b", reward="true", steps=500, eval_interval=200, eval_workers=1),
+                   env_factory=PointPushEnv, progress=False)
+    assert [e["step"] for e in beside["evaluations"]] == [200, 400, 500]
+    assert beside["evaluations"] == inline["evaluations"]
+    assert beside["episodes"] == inline["episodes"]
