@@ -458,14 +458,14 @@ def write_learning_curve(metrics: dict[str, Any], path: str | Path) -> None:
     plt.close(fig)
 
 
-def train(config: TrainConfig, env_factory: EnvFactory | None = None, progress: bool = True,
+def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
           on_step: Callable[[int, ActingLearner, PreferenceService | None], None] | None = None) -> dict[str, Any]:
     """Run the RLHF loop (module docstring); returns the metrics also written to metrics.json.
 
     ``on_step(step, learner, service)`` is called after every step (tests and tools observe the
     loop's decisions with it)."""
-    if env_factory is None:
-        from sim import make_env as env_factory  # lazy: the core does not need MuJoCo to import
+    # The env comes from the caller (``seqrank train`` passes ``sim.make_env``): the core never
+    # imports the sim, which sits above it.
     from tqdm import tqdm
 
     torch.set_num_threads(config.torch_threads)
