@@ -16,6 +16,7 @@ from types import ModuleType
 SUBCOMMANDS: list[tuple[str, str]] = [
     ("demo", "seqrank_cli.demo"),
     ("train", "seqrank_cli.train"),
+    ("eval", "seqrank_cli.eval"),
     ("efficiency", "seqrank_cli.efficiency"),
     ("up", "seqrank_cli.up"),
     ("console", "seqrank_cli.console"),
