@@ -27,6 +27,7 @@ from seqrank_core.robot import (
 
 #: Tool0 z axis when "pointing down", in ``base`` (and in the URDF world: both share z).
 TOOL_DOWN = np.array([0.0, 0.0, -1.0])
+_EYE5 = np.eye(5)
 #: Beyond this distance from the shoulder-lift axis [m] no tool-down pose exists
 #: (upper arm 0.425 + forearm 0.392 + wrist offsets); used to fail fast on far targets.
 _MAX_REACH = 0.95
@@ -73,6 +74,8 @@ class Ur5Kinematics:
         # Shoulder-lift axis position in base (fixed: it only turns with the pan about z).
         pin.forwardKinematics(self.model, self.data, np.zeros(6))
         self._shoulder_height = float(self.data.oMi[2].translation[2])
+        # (q bytes, task Jacobian) of the last converged solve, reused for the next line's start.
+        self._last_jac: tuple[bytes, np.ndarray] = (b"", np.zeros((5, 6)))
 
     # ----------------------------------------------------------------- forward kinematics
     def fk(self, q: np.ndarray) -> np.ndarray:
@@ -131,10 +134,23 @@ class Ur5Kinematics:
         if not (np.all(np.isfinite(target_base)) and np.all(np.isfinite(q))):
             raise ValueError(f"non-finite IK input: position={target_base}, q_init={q}")
         self.check_reach(target_base)
+        return self._solve(target_base, q, tolerance, max_iterations, damping, max_step)[0]
+
+    def _solve(self, target_base: np.ndarray, q: np.ndarray, tolerance: float = 1e-6,
+               max_iterations: int = 100, damping: float = 1e-3,
+               max_step: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+        """The DLS loop of :meth:`ik` from a clipped, finite ``q``: ``(q, task Jacobian at q)``.
+
+        On return ``self.data`` holds the kinematics of the returned ``q`` (joint placements
+        ``oMi`` included), which :meth:`ik_line_knots` reads instead of recomputing them.
+        """
         target = self._world_base.act(target_base)
         model, data, tip_id = self.model, self.data, self._tip_id
-        damping_sq = damping * damping * np.eye(5)
-        err_pos = err_rot = np.inf
+        lower, upper = self.lower, self.upper
+        damping_sq = damping * damping * _EYE5
+        task_jac = np.empty((5, 6))
+        task_err = np.empty(5)
+        err_pos = err_rot = math.inf
         for _ in range(max_iterations):
             pin.computeJointJacobians(model, data, q)
             oMtip = pin.updateFramePlacement(model, data, tip_id)
@@ -143,17 +159,21 @@ class Ur5Kinematics:
             e_axis = _axis_error_to_down(rot[:, 2], rot[:, 0])
             err_pos = math.sqrt(float(e_pos @ e_pos))
             err_rot = math.sqrt(float(e_axis @ e_axis))
-            if err_pos < tolerance and err_rot < tolerance:
-                return q
             jac = pin.getFrameJacobian(model, data, tip_id, pin.LOCAL_WORLD_ALIGNED)
             # Angular rows projected on the tool's x and y: tilt only, yaw about z left free.
-            task_jac = np.vstack((jac[:3], rot[:, :2].T @ jac[3:]))
-            task_err = np.concatenate((e_pos, rot[:, :2].T @ e_axis))
+            rot_xy = rot[:, :2].T
+            task_jac[:3] = jac[:3]
+            task_jac[3:] = rot_xy @ jac[3:]
+            if err_pos < tolerance and err_rot < tolerance:
+                self._last_jac = (q.tobytes(), task_jac)
+                return q, task_jac
+            task_err[:3] = e_pos
+            task_err[3:] = rot_xy @ e_axis
             dq = task_jac.T @ np.linalg.solve(task_jac @ task_jac.T + damping_sq, task_err)
             step = math.sqrt(float(dq @ dq))
             if step > max_step:
                 dq *= max_step / step
-            q = np.clip(q + dq, self.lower, self.upper)
+            q = np.minimum(np.maximum(q + dq, lower), upper)
         raise UnreachableError(
             f"IK did not converge for tip target {np.round(target_base, 4).tolist()} in base "
             f"(residual {err_pos * 1e3:.2f} mm, tool tilt {np.degrees(err_rot):.2f} deg after "
@@ -175,7 +195,8 @@ class Ur5Kinematics:
         """IK at ``n_intervals + 1`` evenly spaced tip points from ``start`` to ``end``.
 
         The first knot is ``q_start`` itself (its tip is taken to be at ``start``); each
-        further solve starts from the previous knot, so the joints follow one branch.
+        further solve starts from the previous knot moved along the line's tangent (a
+        first-order prediction on the same branch), so the joints follow one branch.
 
         Args:
             start, end: tip positions in ``base`` [m].
@@ -192,16 +213,48 @@ class Ur5Kinematics:
         Raises:
             UnreachableError: a knot has no IK solution, jumps, or hits the height floor.
         """
+        s, knots, _ = self.ik_line(start, end, q_start, n_intervals, max_knot_jump=max_knot_jump,
+                                   min_joint_height=min_joint_height)
+        return s, knots
+
+    def ik_line(
+        self,
+        start: np.ndarray,
+        end: np.ndarray,
+        q_start: np.ndarray,
+        n_intervals: int,
+        *,
+        max_knot_jump: float = 0.5,
+        min_joint_height: float | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`ik_line_knots` plus the tangent dq/ds at every knot (see :meth:`line_tangent`),
+        taken from the Jacobians the solves computed anyway: ``(s, q, dq/ds)``, each [n+1, ...]."""
         if n_intervals < 1:
             raise ValueError(f"n_intervals must be >= 1, got {n_intervals}")
         start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
+        length = float(np.linalg.norm(end - start))
+        if length <= 0.0:
+            raise ValueError("ik_line needs start != end")
+        rhs = np.zeros(5)
+        rhs[:3] = self._world_base.rotation @ ((end - start) / length)
         frac = np.linspace(0.0, 1.0, n_intervals + 1)
         points = start + frac[:, None] * (end - start)
+        h = length / n_intervals
         knots = np.empty((n_intervals + 1, 6))
+        tangents = np.empty((n_intervals + 1, 6))
         knots[0] = np.asarray(q_start, dtype=float)
+        cached_q, cached_jac = self._last_jac
+        if cached_q == knots[0].tobytes():  # the previous line ended here: its last Jacobian
+            tangents[0] = cached_jac.T @ np.linalg.solve(cached_jac @ cached_jac.T, rhs)
+        else:
+            tangents[0] = self.line_tangent(knots[0], (end - start) / length)
+        lower, upper = self.lower, self.upper
         for k in range(1, n_intervals + 1):
-            knots[k] = self.ik(points[k], knots[k - 1])
-            jump = float(np.max(np.abs(knots[k] - knots[k - 1])))
+            guess = np.minimum(np.maximum(knots[k - 1] + h * tangents[k - 1], lower), upper)
+            q, task_jac = self._solve(points[k], guess)
+            knots[k] = q
+            tangents[k] = task_jac.T @ np.linalg.solve(task_jac @ task_jac.T, rhs)
+            jump = float(np.max(np.abs(q - knots[k - 1])))
             if jump > max_knot_jump:
                 raise UnreachableError(
                     f"joints jump {jump:.2f} rad between tip points "
@@ -209,13 +262,16 @@ class Ur5Kinematics:
                     f"the line passes near a singularity"
                 )
             if min_joint_height is not None:
-                low = float(np.min(self.joint_heights(knots[k])))
+                # self.data holds the kinematics of q (see _solve).
+                oMi = self.data.oMi
+                low = min(oMi[3].translation[2], oMi[4].translation[2], oMi[5].translation[2],
+                          oMi[6].translation[2])
                 if low < min_joint_height:
                     raise UnreachableError(
                         f"at tip {np.round(points[k], 4).tolist()} an elbow/wrist joint is at "
                         f"z={low:.3f} m, below the allowed {min_joint_height:.3f} m (table)"
                     )
-        return frac * float(np.linalg.norm(end - start)), knots
+        return frac * length, knots, tangents
 
     def line_tangent(self, q: np.ndarray, direction: np.ndarray) -> np.ndarray:
         """dq/ds of the IK solution moving the tip along unit ``direction`` (``base``) at ``q``,

@@ -6,7 +6,8 @@ A push along heading psi_k = k pi/4 (counter-clockwise from +x of ``base``) by `
    (``block_xy - (block_half_size + pusher_radius + prepush_margin) (cos psi, sin psi)``),
    preceded by ``lift`` (straight up) when the tip starts below approach height and by
    ``align`` (a short joint move turning the tool down) when it starts tilted;
-2. ``descend`` to push height; 3. ``push``: straight line of length ``distance`` along psi;
+2. ``descend`` to push height; 3. ``push``: straight line of length
+   ``distance + prepush_margin`` along psi (the block travels about ``distance``);
 4. ``retreat`` straight up to approach height.
 
 Each straight phase is turned into joints by damped-least-squares IK (``seqrank_core.ik``) at
@@ -70,7 +71,8 @@ class MotionConfig:
     """Tip height above the table for the approach and after the retreat."""
     prepush_margin: float = 0.01
     """Gap between the pusher surface and the block face at the pre-push point. The push
-    segment is ``distance`` long from there, so the block moves about ``distance - margin``."""
+    segment is ``distance + prepush_margin`` long from there, so a push of ``distance`` moves
+    the block about ``distance`` (``PushPlanner.plan_push`` adds the margin itself)."""
     max_velocity: float = MAX_JOINT_VELOCITY
     """Joint speed limit [rad/s], every joint."""
     max_acceleration: float = DEFAULT_MAX_ACCELERATION
@@ -86,7 +88,7 @@ class MotionConfig:
     push_speed: float = 0.1
     """Extension: tip speed cap during the push [m/s] (slow enough that the block does not
     slide on after the pusher stops)."""
-    waypoint_spacing: float = 0.02
+    waypoint_spacing: float = 0.1
     """Extension: initial distance between IK knots along a line (halved when needed)."""
 
     def __post_init__(self) -> None:
@@ -194,6 +196,17 @@ class _JointSpline:
         h = np.diff(self.s)
         assert n >= 2 and np.all(h > 0.0), "spline knots must increase"
         slope = np.diff(self.q, axis=0) / h[:, None]
+        self.h, self.slope = h, slope
+        self.length = float(self.s[-1] - self.s[0])
+        if n == 2:
+            # One interval: the 2x2 system below in closed form (the common case of short lines).
+            if end_slopes is None:
+                self.m = np.zeros((2, 6))
+            else:
+                r0 = 6.0 * (slope[0] - np.asarray(end_slopes[0], dtype=float))
+                r1 = 6.0 * (np.asarray(end_slopes[1], dtype=float) - slope[0])
+                self.m = np.stack(((2.0 * r0 - r1), (2.0 * r1 - r0))) / (3.0 * h[0])
+            return
         # Tridiagonal system for the knot second derivatives m (rows: continuity of q').
         a = np.zeros((n, n))
         rhs = np.zeros_like(self.q)
@@ -208,36 +221,43 @@ class _JointSpline:
             rhs[0] = 6.0 * (slope[0] - np.asarray(end_slopes[0], dtype=float))
             rhs[-1] = 6.0 * (np.asarray(end_slopes[1], dtype=float) - slope[-1])
         self.m = np.linalg.solve(a, rhs)
-        self.h = h
-        self.length = float(self.s[-1] - self.s[0])
+
+    def midpoints(self) -> np.ndarray:
+        """q in the middle of every interval ([n-1, 6]), i.e. ``evaluate`` there, in closed form."""
+        h = self.h[:, None]
+        return 0.5 * (self.q[:-1] + self.q[1:]) - (self.m[:-1] + self.m[1:]) * (h * h / 16.0)
 
     def evaluate(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, dq/ds, d2q/ds2) at parameters ``s`` (shape [N]); each [N, 6]."""
-        s = np.clip(np.asarray(s, dtype=float), self.s[0], self.s[-1])
-        i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.h) - 1)
+        knots = self.s
+        s = np.minimum(np.maximum(np.asarray(s, dtype=float), knots[0]), knots[-1])
+        i = np.minimum(np.searchsorted(knots, s, side="right") - 1, len(self.h) - 1)
         h = self.h[i][:, None]
-        a = ((self.s[i + 1] - s)[:, None]) / h  # weight of the left knot
+        a = ((knots[i + 1] - s)[:, None]) / h  # weight of the left knot
         b = 1.0 - a
         m0, m1, q0, q1 = self.m[i], self.m[i + 1], self.q[i], self.q[i + 1]
-        q = a * q0 + b * q1 + ((a**3 - a) * m0 + (b**3 - b) * m1) * h * h / 6.0
-        dq = (q1 - q0) / h + ((1.0 - 3.0 * a * a) * m0 + (3.0 * b * b - 1.0) * m1) * h / 6.0
+        q = a * q0 + b * q1 + ((a * a * a - a) * m0 + (b * b * b - b) * m1) * (h * h / 6.0)
+        dq = self.slope[i] + ((1.0 - 3.0 * a * a) * m0 + (3.0 * b * b - 1.0) * m1) * (h / 6.0)
         ddq = a * m0 + b * m1
         return q, dq, ddq
 
     def derivative_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-joint max over s of |q'|, |q''| and |q'''| (each [6])."""
-        g2 = np.max(np.abs(self.m), axis=0)
-        g3 = np.max(np.abs(np.diff(self.m, axis=0)) / self.h[:, None], axis=0)
+        m, h, slope = self.m, self.h[:, None], self.slope
+        g2 = np.max(np.abs(m), axis=0)
+        g3 = np.max(np.abs(np.diff(m, axis=0)) / h, axis=0)
         # |q'| peaks at a knot or where q'' (linear on each interval) crosses zero.
-        _, dq_knots, _ = self.evaluate(self.s)
-        g1 = np.max(np.abs(dq_knots), axis=0)
-        m0, m1 = self.m[:-1], self.m[1:]
+        m0, m1 = m[:-1], m[1:]
+        dq_left = slope - (2.0 * m0 + m1) * (h / 6.0)  # q' at each interval's left knot
+        dq_last = slope[-1] + (m0[-1] + 2.0 * m1[-1]) * (h[-1] / 6.0)
+        g1 = np.maximum(np.max(np.abs(dq_left), axis=0), np.abs(dq_last))
         cross = (m0 * m1) < 0.0
         if np.any(cross):
             k, j = np.nonzero(cross)
-            s_star = self.s[k] + self.h[k] * m0[k, j] / (m0[k, j] - m1[k, j])
-            _, dq_star, _ = self.evaluate(s_star)
-            np.maximum.at(g1, j, np.abs(dq_star[np.arange(len(j)), j]))
+            a = m1[k, j] / (m1[k, j] - m0[k, j])  # weight of the left knot where q'' = 0
+            dq_star = slope[k, j] + ((1.0 - 3.0 * a * a) * m0[k, j]
+                                     + (3.0 * (1.0 - a) ** 2 - 1.0) * m1[k, j]) * self.h[k] / 6.0
+            np.maximum.at(g1, j, np.abs(dq_star))
         return g1, g2, g3
 
 
@@ -280,6 +300,34 @@ def _time_profile(length: float, v: float, a: float, j: float) -> Trajectory:
     if result not in (Result.Working, Result.Finished):
         raise UnreachableError(f"Ruckig failed ({result}) for a {length:.4f} path, limits {v, a, j}")
     return trajectory
+
+
+def _profile_at(trajectory: Trajectory, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s, s', s'') of a 1-D rest-to-rest Ruckig profile at many ``times`` at once.
+
+    Ruckig's profile is seven constant-jerk phases: durations ``t``, jerks ``j``, and the state
+    ``p, v, a`` at the start of each phase (and at the end). Evaluating those cubics in numpy
+    gives what ``Trajectory.at_time`` gives (to rounding), without a Python call per sample.
+    """
+    prof = trajectory.profiles[0][0]
+    if len(trajectory.profiles) != 1 or prof.brake.duration > 0.0 or prof.accel.duration > 0.0:
+        # Not a plain rest-to-rest profile (never built here): ask Ruckig sample by sample.
+        sva = np.array([[x[0] for x in trajectory.at_time(float(t))] for t in np.atleast_1d(times)])
+        return sva[:, 0], sva[:, 1], sva[:, 2]
+    durations = np.asarray(prof.t, dtype=float)
+    jerk = np.asarray(prof.j, dtype=float)
+    p0, v0, a0 = (np.asarray(x, dtype=float) for x in (prof.p, prof.v, prof.a))
+    ends = np.cumsum(durations)
+    t = np.clip(np.asarray(times, dtype=float), 0.0, ends[-1])
+    i = np.minimum(np.searchsorted(ends, t, side="right"), len(durations) - 1)
+    tau = t - (ends[i] - durations[i])
+    j, a, v = jerk[i], a0[i], v0[i]
+    pos = p0[i] + tau * (v + tau * (a / 2.0 + tau * j / 6.0))
+    vel = v + tau * (a + tau * j / 2.0)
+    acc = a + tau * j
+    at_end = t >= ends[-1]
+    pos[at_end], vel[at_end], acc[at_end] = p0[-1], v0[-1], a0[-1]
+    return pos, vel, acc
 
 
 @dataclass(frozen=True)
@@ -328,11 +376,11 @@ def _sample(pieces: Sequence[_Piece], q_start: np.ndarray, dt: float) -> JointTr
             q[sel] = piece.q_end
             continue
         local = np.clip(t[sel] - starts[k], 0.0, piece.duration)
-        sva = np.array([[x[0] for x in piece.profile.at_time(float(tl))] for tl in local])
-        qs, dqs, ddqs = piece.spline.evaluate(sva[:, 0])
+        pos, vel, acc = _profile_at(piece.profile, local)
+        qs, dqs, ddqs = piece.spline.evaluate(pos)
         q[sel] = qs
-        qd[sel] = dqs * sva[:, 1:2]
-        qdd[sel] = dqs * sva[:, 2:3] + ddqs * sva[:, 1:2] ** 2
+        qd[sel] = dqs * vel[:, None]
+        qdd[sel] = dqs * acc[:, None] + ddqs * (vel * vel)[:, None]
     phases = tuple((p.name, float(s)) for p, s in zip(pieces, starts[:-1]))
     return JointTrajectory(t=t, q=q, qd=qd, phases=phases, qdd=qdd)
 
@@ -422,8 +470,12 @@ class PushPlanner:
     # ------------------------------------------------------------------------ planning
     def push_points(self, block_xy: np.ndarray, heading_bin: int,
                     distance: float) -> dict[str, np.ndarray]:
-        """Tip waypoints of a push in ``base``: ``prepush_above``, ``prepush``, ``push_end``,
-        ``retreat`` (the end of the retreat, above ``push_end``)."""
+        """Tip waypoints of a push of the block by ``distance`` in ``base``: ``prepush_above``,
+        ``prepush``, ``push_end``, ``retreat`` (the end of the retreat, above ``push_end``).
+
+        ``prepush`` is ``prepush_margin`` short of the block face, and the push segment is
+        ``distance + prepush_margin`` long, so the pusher ends ``distance`` past where the face
+        was."""
         cfg = self.config
         xy = np.asarray(block_xy, dtype=float).reshape(-1)
         if xy.shape != (2,) or not np.all(np.isfinite(xy)):
@@ -434,7 +486,7 @@ class PushPlanner:
             raise ValueError(f"distance must be finite and >= 0, got {distance!r}")
         u = heading_unit(int(heading_bin))
         pre = xy - (cfg.block_half_size + cfg.pusher_radius + cfg.prepush_margin) * u
-        end = pre + distance * u
+        end = pre + (distance + cfg.prepush_margin) * u
         z_push, z_app = cfg.table_z + cfg.push_height, cfg.table_z + cfg.approach_height
         return {
             "prepush_above": np.array([pre[0], pre[1], z_app]),
@@ -447,7 +499,8 @@ class PushPlanner:
                   distance: float) -> JointTrajectory:
         """Trajectory from joints ``q0`` that pushes the block at ``block_xy`` by ``distance``
         along heading bin ``heading_bin``; phases ``[align,] [lift,] approach, descend, push,
-        retreat``.
+        retreat``. ``distance`` is the block's travel: the planner adds ``prepush_margin`` to
+        the push segment itself (see :meth:`push_points`).
 
         Raises:
             ValueError: malformed input (shapes, heading outside 0..7, q0 outside the limits).
@@ -508,12 +561,10 @@ class PushPlanner:
         spacing, dev, tilt = cfg.waypoint_spacing, math.inf, math.inf
         for _ in range(_MAX_REFINEMENTS + 1):
             n = max(1, math.ceil(length / spacing - 1e-9))
-            s, knots = kin.ik_line_knots(start, end, q_start, n, max_knot_jump=_MAX_KNOT_JUMP,
-                                         min_joint_height=cfg.table_z + _TABLE_CLEARANCE)
-            spline = _JointSpline(s, knots, (kin.line_tangent(knots[0], direction),
-                                             kin.line_tangent(knots[-1], direction)))
-            q_mid, _, _ = spline.evaluate(0.5 * (s[:-1] + s[1:]))
-            dev, tilt = kin.line_deviation(q_mid, start, end)
+            s, knots, tangents = kin.ik_line(start, end, q_start, n, max_knot_jump=_MAX_KNOT_JUMP,
+                                             min_joint_height=cfg.table_z + _TABLE_CLEARANCE)
+            spline = _JointSpline(s, knots, (tangents[0], tangents[-1]))
+            dev, tilt = kin.line_deviation(spline.midpoints(), start, end)
             # Half the tolerance at the midpoints leaves room for the samples in between.
             if dev <= 0.5 * cfg.max_path_deviation and tilt <= _MAX_TILT:
                 return _timed_piece(name, spline, cfg, speed_cap)

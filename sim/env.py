@@ -145,7 +145,7 @@ class PushEnv(gym.Env[np.ndarray, np.int64]):
         return self._steps
 
     def _push(self, heading_bin: int) -> tuple[bool, int, str]:
-        distance = self.push_distance + self.motion_config.prepush_margin
+        distance = self.push_distance
         try:
             trajectory = self.planner.plan_push(
                 self.arm.joint_positions, self._observed_xy, heading_bin, distance

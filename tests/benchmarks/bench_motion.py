@@ -2,7 +2,9 @@
 
 Chains pushes like an episode does (each push starts from the joints where the previous one
 ended, episodes restart at HOME_Q), blocks uniform over the sim's spawn rectangle around
-WORKSPACE_CENTER, random heading bins. Prints figures; asserts nothing.
+WORKSPACE_CENTER, random heading bins. Prints figures; asserts nothing. Wall time is what a
+caller waits (it includes the time the process is preempted on a loaded machine); CPU time is
+the process's own, the better figure to compare code on a shared machine.
 
     .venv/bin/python tests/benchmarks/bench_motion.py --pushes 1000
 """
@@ -10,6 +12,7 @@ WORKSPACE_CENTER, random heading bins. Prints figures; asserts nothing.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -38,6 +41,7 @@ def plan_pushes(planner: PushPlanner, rng: np.random.Generator, pushes: int, epi
     (unreachable ones included), trajectory durations and sample counts, and the failure count."""
     cx, cy = WORKSPACE_CENTER
     plan_s: list[float] = []
+    plan_cpu_s: list[float] = []
     durations, samples, failures = [], [], 0
     q = np.array(HOME_Q)
     for i in range(pushes):
@@ -45,18 +49,21 @@ def plan_pushes(planner: PushPlanner, rng: np.random.Generator, pushes: int, epi
             q = np.array(HOME_Q)
         block = np.array([cx + rng.uniform(*SPAWN_X), cy + rng.uniform(*SPAWN_Y)])
         heading = int(rng.integers(8))
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         try:
             traj = planner.plan_push(q, block, heading, distance)
         except UnreachableError:
             failures += 1
             plan_s.append(time.perf_counter() - start)
+            plan_cpu_s.append(time.process_time() - cpu)
             continue
         plan_s.append(time.perf_counter() - start)
+        plan_cpu_s.append(time.process_time() - cpu)
         durations.append(traj.duration)
         samples.append(len(traj.t))
         q = traj.q[-1]
-    return {"plan_s": plan_s, "durations": durations, "samples": samples, "failures": failures}
+    return {"plan_s": plan_s, "plan_cpu_s": plan_cpu_s, "durations": durations, "samples": samples,
+            "failures": failures}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pushes", type=int, default=500, help="pushes to plan")
     parser.add_argument("--episode-length", type=int, default=10,
                         help="pushes chained before restarting from HOME_Q")
-    parser.add_argument("--distance", type=float, default=0.06, help="push distance [m]")
+    parser.add_argument("--distance", type=float, default=0.05,
+                        help="block travel per push [m] (the planner adds its pre-push margin)")
     parser.add_argument("--ik-solves", type=int, default=2000, help="single IK solves to time")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
@@ -92,7 +100,11 @@ def main(argv: list[str] | None = None) -> int:
         if np.linalg.norm(kin.tip_position(q_prev)[:2] - np.array(WORKSPACE_CENTER)) > 0.2:
             q_prev = np.array(HOME_Q)
 
-    print(f"plan_push x{args.pushes} (distance {args.distance} m): {_percentiles(plan_s)}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"load average {load:.2f} on {os.cpu_count()} cpus")
+    print(f"plan_push x{args.pushes} (distance {args.distance} m), wall: {_percentiles(plan_s)}")
+    print(f"plan_push x{args.pushes} (distance {args.distance} m), cpu:  "
+          f"{_percentiles(planned['plan_cpu_s'])}")
     print(f"  unreachable: {failures}/{args.pushes}")
     if durations:
         print(f"  trajectory duration: median {np.median(durations):.2f} s, "

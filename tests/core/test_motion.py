@@ -22,6 +22,9 @@ from seqrank_core.config import config_fields
 from seqrank_core.ik import UnreachableError as IkUnreachableError
 from seqrank_core.ik import Ur5Kinematics
 from seqrank_core.motion import (
+    _JointSpline,
+    _profile_at,
+    _time_profile,
     JointTrajectory,
     MotionConfig,
     PushPlanner,
@@ -167,7 +170,7 @@ def test_sampled_trajectories_respect_limits(planner: PushPlanner) -> None:
     cx, cy = WORKSPACE_CENTER
     for _ in range(12):  # chained, like an episode
         block = np.array([cx + rng.uniform(*SPAWN_X), cy + rng.uniform(*SPAWN_Y)])
-        traj = planner.plan_push(q, block, int(rng.integers(8)), 0.06)
+        traj = planner.plan_push(q, block, int(rng.integers(8)), 0.05)
         _assert_within_limits(traj, planner.config)
         q = traj.q[-1]
 
@@ -197,7 +200,8 @@ def test_push_tip_stays_on_the_line_at_push_height(planner: PushPlanner) -> None
         assert np.max(_line_distance(tips, pts["prepush"], pts["push_end"])) <= cfg.max_path_deviation
         assert np.allclose(tips[:, 2], cfg.table_z + cfg.push_height, atol=1e-3)
         assert np.linalg.norm(tips[-1] - pts["push_end"]) < 1e-3
-        assert np.linalg.norm(pts["push_end"] - pts["prepush"]) == pytest.approx(0.05)
+        # The planner adds its pre-push margin: the tip ends 5 cm past the block face.
+        assert np.linalg.norm(pts["push_end"] - pts["prepush"]) == pytest.approx(0.05 + cfg.prepush_margin)
         # Every Cartesian phase follows its straight line.
         legs = {"approach": (planner.tip_position(traj.q[0]), pts["prepush_above"]),
                 "descend": (pts["prepush_above"], pts["prepush"]),
@@ -266,6 +270,66 @@ def test_tilted_or_low_start_gets_align_and_lift(planner: PushPlanner) -> None:
     traj = planner.plan_push(low, np.array(WORKSPACE_CENTER), 2, 0.05)
     assert [n for n, _ in traj.phases][:2] == ["lift", "approach"]
     _assert_within_limits(traj, planner.config)
+
+
+def test_vectorised_profile_sampling_matches_ruckig() -> None:
+    for length, v, a, j in [(0.1, 0.5, 2.0, 20.0), (0.3, 0.2, 5.0, 50.0), (0.01, 1.0, 1.0, 1.0),
+                            (0.06, 0.1, 3.0, 40.0)]:
+        profile = _time_profile(length, v, a, j)
+        times = np.linspace(-0.1, profile.duration + 0.1, 301)
+        expected = np.array([[x[0] for x in profile.at_time(float(min(max(t, 0.0), profile.duration)))]
+                             for t in times])
+        got = np.stack(_profile_at(profile, times), axis=1)
+        np.testing.assert_allclose(got, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("n_knots", [2, 3, 5])
+def test_clamped_spline_interpolates_and_meets_its_end_slopes(n_knots: int) -> None:
+    rng = np.random.default_rng(n_knots)
+    s = np.cumsum(np.r_[0.0, rng.uniform(0.01, 0.05, n_knots - 1)])
+    q = rng.normal(size=(n_knots, 6))
+    d0, d1 = rng.normal(size=6), rng.normal(size=6)
+    spline = _JointSpline(s, q, (d0, d1))
+    q_at, dq_at, _ = spline.evaluate(s)
+    np.testing.assert_allclose(q_at, q, atol=1e-12)
+    np.testing.assert_allclose(dq_at[[0, -1]], [d0, d1], atol=1e-9)
+    np.testing.assert_allclose(spline.midpoints(), spline.evaluate(0.5 * (s[:-1] + s[1:]))[0], atol=1e-12)
+    # Bounds hold on a dense grid (and are attained up to the grid spacing).
+    g1, g2, _ = spline.derivative_bounds()
+    _, dq, ddq = spline.evaluate(np.linspace(s[0], s[-1], 2001))
+    assert np.all(np.max(np.abs(dq), axis=0) <= g1 + 1e-9)
+    assert np.all(np.max(np.abs(ddq), axis=0) <= g2 + 1e-9)
+    assert np.allclose(np.max(np.abs(dq), axis=0), g1, rtol=1e-3, atol=1e-6)
+
+
+def test_ik_line_knots_reach_their_points_and_tangents_match(planner: PushPlanner) -> None:
+    kin = planner.kinematics
+    q0 = np.array(HOME_Q)
+    start = kin.tip_position(q0)
+    end = start + np.array([0.12, -0.08, -0.05])
+    s, knots, tangents = kin.ik_line(start, end, q0, 3)
+    direction = (end - start) / np.linalg.norm(end - start)
+    np.testing.assert_allclose(s, np.linspace(0.0, np.linalg.norm(end - start), 4))
+    for k, q in enumerate(knots):
+        tip, axis = kin.tip_pose(q)
+        assert np.linalg.norm(tip - (start + s[k] * direction)) < 1e-5
+        assert axis[2] < -1.0 + 1e-9
+        np.testing.assert_allclose(tangents[k], kin.line_tangent(q, direction), atol=1e-9)
+    s2, knots2 = kin.ik_line_knots(start, end, q0, 3)
+    assert np.array_equal(s2, s) and np.array_equal(knots2, knots)
+
+
+def test_plan_push_adds_the_prepush_margin_itself(planner: PushPlanner) -> None:
+    cfg = planner.config
+    block = np.array(WORKSPACE_CENTER)
+    traj = planner.plan_push(np.array(HOME_Q), block, 0, 0.05)
+    start, end = traj.phase_interval("push")
+    tip_start = planner.tip_position(traj.q[np.searchsorted(traj.t, start)])
+    tip_end = planner.tip_position(traj.q[np.searchsorted(traj.t, end)])
+    face = block[0] - cfg.block_half_size
+    # The rod's surface starts prepush_margin short of the face and ends 5 cm past it.
+    assert tip_start[0] + cfg.pusher_radius == pytest.approx(face - cfg.prepush_margin, abs=1e-3)
+    assert tip_end[0] + cfg.pusher_radius == pytest.approx(face + 0.05, abs=1e-3)
 
 
 def test_plan_joint_path_stops_at_waypoints_within_limits() -> None:

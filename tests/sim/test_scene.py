@@ -21,6 +21,7 @@ from sim.scene import (
     PUSHER_RADIUS,
     TABLE_Z,
     TARGET_BODY,
+    SceneConfig,
     build_model,
 )
 
@@ -71,6 +72,47 @@ def test_block_stays_still_without_a_push() -> None:
     np.testing.assert_allclose(arm.joint_positions, HOME_Q, atol=1e-3)
 
 
+def test_resting_block_sleeps_and_a_push_wakes_it(planner) -> None:
+    arm = SimArm(seed=4)
+    assert arm.model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP
+    block_tree = int(arm.model.body_treeid[arm.model.body(BLOCK_BODY).id])
+    arm_tree = int(arm.model.body_treeid[arm.model.body("tool0").id])
+    arm.reset(4, block_xy=CENTER + [0.0, 0.05], block_yaw=0.0)
+    arm.step(int(0.5 / arm.timestep))
+    assert arm.data.tree_awake[block_tree] == 0 and arm.data.tree_awake[arm_tree] == 1
+    trajectory = planner.plan_push(arm.joint_positions, arm.block_xy, 0, 0.05)
+    steps = arm.execute(trajectory)
+    assert arm.block_xy[0] - (CENTER[0]) == pytest.approx(0.05, abs=0.008)
+    assert steps > 0 and arm.block_speed() < 0.002
+    # Awake from the reset on, it behaves the same: the sleeping scene moves it the same way.
+    awake = SimArm(seed=4, scene=SceneConfig(block_sleep=False))
+    awake.reset(4, block_xy=CENTER + [0.0, 0.05], block_yaw=0.0)
+    awake.step(int(0.5 / awake.timestep))
+    awake.execute(planner.plan_push(awake.joint_positions, awake.block_xy, 0, 0.05))
+    np.testing.assert_allclose(awake.block_xy, arm.block_xy, atol=1e-3)
+
+
+def test_execute_settles_until_at_rest_and_counts_physics_steps(planner) -> None:
+    runs = {}
+    for early in (True, False):
+        arm = SimArm(seed=5, scene=SceneConfig(early_settle=early))
+        arm.reset(5, block_xy=CENTER + [0.05, 0.1], block_yaw=0.0)
+        trajectory = planner.plan_push(arm.joint_positions, arm.block_xy, 2, 0.05)
+        before = arm.physics_steps
+        steps = arm.execute(trajectory, settle_time=0.2)
+        assert steps == arm.physics_steps - before
+        end = trajectory.duration + 0.2
+        if early:
+            # Stops before the full settle, with block and arm at rest.
+            assert trajectory.duration <= arm.time < end - 1e-9
+            assert arm.block_speed() < 0.002
+            assert np.max(np.abs(arm.joint_velocities)) < arm.scene.arm_rest_speed
+        else:
+            assert arm.time == pytest.approx(end, abs=arm.timestep)
+        runs[early] = arm.block_xy
+    np.testing.assert_allclose(runs[True], runs[False], atol=1e-4)
+
+
 @pytest.mark.parametrize("profile", ["nominal", "real"])
 def test_push_along_plus_x_moves_the_block_about_5_cm_only_during_contact(profile, planner) -> None:
     arm = SimArm(profile, seed=2)
@@ -78,7 +120,7 @@ def test_push_along_plus_x_moves_the_block_about_5_cm_only_during_contact(profil
     planner = PushPlanner(cfg, planner.kinematics)
     block0 = CENTER + [0.0, 0.05]
     arm.reset(2, block_xy=block0, block_yaw=0.0)
-    trajectory = planner.plan_push(arm.joint_positions, block0, 0, 0.05 + cfg.prepush_margin)
+    trajectory = planner.plan_push(arm.joint_positions, block0, 0, 0.05)  # block travel: the planner adds its margin
     arm.set_trajectory(trajectory.t, trajectory.q, trajectory.qd)
     push_start, _ = trajectory.phase_interval("push")
     arm.step(int(push_start / arm.timestep) - 2)
@@ -95,7 +137,7 @@ def test_push_along_plus_x_moves_the_block_about_5_cm_only_during_contact(profil
 
 def test_joint_tracking_follows_the_trajectory(planner) -> None:
     arm = SimArm(seed=3)
-    trajectory = planner.plan_push(arm.joint_positions, arm.block_xy, 2, 0.06)
+    trajectory = planner.plan_push(arm.joint_positions, arm.block_xy, 2, 0.05)
     arm.set_trajectory(trajectory.t, trajectory.q, trajectory.qd)
     errors = []
     for _ in range(int(trajectory.duration / arm.timestep)):
@@ -205,3 +247,20 @@ def test_segment_renderer_draws_the_block_where_it_is() -> None:
         np.testing.assert_allclose(red_centroid(frames[0]), red_centroid(left), atol=2.0)
     rollout = render_rollout([(HOME_Q, CENTER + [-0.15, 0.25], 0.0, target)], 160, 120)
     assert rollout.shape == (1, 120, 160, 3)
+
+
+def test_rollout_stepping_is_bit_identical_to_the_python_loop(planner, monkeypatch) -> None:
+    import sim.arm as arm_module
+
+    states = []
+    for threshold in (arm_module._ROLLOUT_MIN_STEPS, 10**9):  # rollout, then the plain loop
+        monkeypatch.setattr(arm_module, "_ROLLOUT_MIN_STEPS", threshold)
+        arm = SimArm("real", seed=6)  # the delay line too
+        arm.reset(6, block_xy=CENTER + [0.0, 0.1], block_yaw=0.4)
+        steps = arm.execute(planner.plan_push(arm.joint_positions, arm.block_xy, 1, 0.05))
+        states.append((steps, arm.time, arm.data.qpos.copy(), arm.data.qvel.copy(),
+                       arm.data.xpos.copy(), arm.target_xy))
+    (s0, t0, *a), (s1, t1, *b) = states
+    assert s0 == s1 and t0 == t1
+    for x, y in zip(a, b):
+        assert np.array_equal(x, y)

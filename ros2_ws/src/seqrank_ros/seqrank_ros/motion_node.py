@@ -178,7 +178,7 @@ class MotionNode(Node):
         try:
             # As in sim.env: the push starts prepush_margin short of the block face.
             traj = self.planner.plan_push(q0, block_xy, int(goal.heading_bin),
-                                          distance + self.motion.prepush_margin)
+                                          distance)
         except (UnreachableError, ValueError) as exc:
             handle.abort()
             result.message = f"unreachable: {exc}"
