@@ -22,8 +22,9 @@ raw r_hat. The statistics stay frozen until the next relabelling, so a transitio
 between two models is scaled like the replay around it.
 
 When the DQN may learn: after ``dqn.learning_starts`` transitions, every ``dqn.train_frequency``
-transitions, and with a learned reward only once a reward model exists: never a gradient step on
-an untrained reward model's noise, nor on a pre-trained policy before its first reward model.
+transitions, and with a learned reward only once a reward model trained on at least
+``min_reward_answers`` answers exists: never a gradient step on an untrained reward model's
+noise, nor on a pre-trained policy before its first (or first good enough) reward model.
 """
 
 from __future__ import annotations
@@ -58,6 +59,10 @@ class LearnerConfig:
     std), ``standardize`` (also subtract the mean) or ``none`` (module docstring)."""
     total_steps: int = 20_000
     """Length of the run the epsilon schedule is laid out over (steps)."""
+    min_reward_answers: int = 0
+    """With a learned reward, the DQN takes no gradient step until the reward model was trained
+    on at least this many answers (0: from the first model). In fine-tuning this keeps a model
+    of a first session's 20 answers from overwriting the pre-trained Q-function."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -69,6 +74,8 @@ class LearnerConfig:
                              f"got {self.reward_normalization!r}")
         if self.total_steps < 1:
             raise ValueError(f"total_steps must be >= 1, got {self.total_steps!r}")
+        if self.min_reward_answers < 0:
+            raise ValueError(f"min_reward_answers must be >= 0, got {self.min_reward_answers!r}")
 
 
 class StepResult(NamedTuple):
@@ -96,6 +103,7 @@ class ActingLearner:
         self.steps = 0  #: transitions observed so far (the schedule's clock)
         self.reward_model: RewardModel | None = None
         self.reward_model_version = 0  #: the model the replay was last relabelled with
+        self.reward_model_answers = 0  #: answers that model was trained on
         self.reward_mean, self.reward_std = 0.0, 1.0  #: normalisation of r_hat (frozen between models)
 
     # ---------------------------------------------------------------------------------- acting
@@ -133,7 +141,8 @@ class ActingLearner:
         """Whether the transition just observed is followed by a gradient step (module docstring)."""
         c = self.agent.config
         return (self.training and self.steps > c.learning_starts and self.steps % c.train_frequency == 0
-                and (not self.learned or self.reward_model_version > 0))
+                and (not self.learned or (self.reward_model_version > 0
+                                          and self.reward_model_answers >= self.config.min_reward_answers)))
 
     def observe(self, obs: np.ndarray, action: int, next_obs: np.ndarray, terminated: bool,
                 true_reward: float) -> StepResult:
@@ -149,10 +158,12 @@ class ActingLearner:
             updated = self.agent.update() is not None
         return StepResult(learned, train_reward, updated)
 
-    def set_reward_model(self, model: RewardModel, version: int) -> dict[str, float]:
-        """Install reward model ``version`` and relabel the whole replay with it (PEBBLE),
-        refitting the normalisation first; returns the relabelling's statistics."""
+    def set_reward_model(self, model: RewardModel, version: int, answers: int = 0) -> dict[str, float]:
+        """Install reward model ``version`` (trained on ``answers`` answers) and relabel the whole
+        replay with it (PEBBLE), refitting the normalisation first; returns the relabelling's
+        statistics."""
         self.reward_model, self.reward_model_version = model, int(version)
+        self.reward_model_answers = int(answers)
         self.reward_mean, self.reward_std = 0.0, 1.0
         buf = self.agent.buffer
         n = len(buf)
@@ -172,9 +183,9 @@ class ActingLearner:
         return {"reward_mean": self.reward_mean, "reward_std": self.reward_std,
                 "reward_raw_mean": float(raw.mean()), "reward_true_correlation": corr}
 
-    def set_reward_model_bytes(self, weights: bytes, version: int) -> dict[str, float]:
+    def set_reward_model_bytes(self, weights: bytes, version: int, answers: int = 0) -> dict[str, float]:
         """:meth:`set_reward_model` from ``RewardModel.to_bytes()`` (what a message carries)."""
-        return self.set_reward_model(RewardModel.from_bytes(bytes(weights)), version)
+        return self.set_reward_model(RewardModel.from_bytes(bytes(weights)), version, answers)
 
     # ------------------------------------------------------------------------------ start state
     def start_from(self, dqn_state: dict[str, Any], load_replay: bool = False) -> None:

@@ -95,6 +95,8 @@ class PreferenceService:
         self._training: threading.Thread | None = None
         self._announced_query = 0
         self.bad_transitions = 0
+        #: Answers the current reward model was trained on (what /reward_model carries).
+        self.reward_model_answers = sum(a.session < self._trained_sessions for a in self.collector.answers)
 
     # ----------------------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -222,6 +224,7 @@ class PreferenceService:
             return
         with self.lock:
             self.collector.finish_training(job)
+            self.reward_model_answers = job.feedback_count
             version = self.collector.reward_model_version
             try:
                 if self.store is not None:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 import warnings
 from collections import deque
@@ -112,6 +113,9 @@ class TrainConfig:
     """Keep the ranking tree across sessions (default: a fresh tree per session, as the paper)."""
     holdout_fraction: float = 0.1
     """Fraction of labelled pairs held out to report the reward model's held-out accuracy."""
+    min_reward_answers: int = 0
+    """The DQN learns only from a reward model trained on at least this many answers (0: from
+    the first model; ``seqrank_core.learner.LearnerConfig.min_reward_answers``)."""
     reward_normalization: str = "scale"
     """How r_hat is normalised over the replay at each relabelling: ``scale`` divides by its std
     (keeps the zero, which the absorbing padding pins to "episode over"); ``standardize`` also
@@ -182,7 +186,8 @@ class TrainConfig:
     def learner_config(self) -> LearnerConfig:
         """The acting learner's config for this run."""
         return LearnerConfig(mode="train", reward_source=self.reward,
-                             reward_normalization=self.reward_normalization, total_steps=self.steps)
+                             reward_normalization=self.reward_normalization, total_steps=self.steps,
+                             min_reward_answers=self.min_reward_answers)
 
     def collector_config(self) -> CollectorConfig:
         """The preference collector's config for this run: the session schedule (first session
@@ -263,65 +268,89 @@ class GreedyPolicy:
         return int(q.argmax(dim=1).item())
 
 
-def _evaluation_worker(conn: Any, env_factory: EnvFactory, profile: str, seed: int) -> None:
-    """Runs greedy evaluations for :class:`_Evaluations` in its own process (one core)."""
+def _evaluation_worker(read_fd: int, write_fd: int) -> None:
+    """The evaluation process of :class:`_Evaluations`: reads pickled jobs from ``read_fd``,
+    writes pickled results to ``write_fd`` (its own pipes, so nothing printed can garble them)."""
+    import pickle
     import traceback
 
     torch.set_num_threads(1)
-    env = env_factory(profile=profile, seed=seed)
-    try:
-        while True:
-            job = conn.recv()
-            if job is None:
-                return
-            step, policy, episodes, base_seed = job
-            try:
-                conn.send((step, evaluate(policy, env, episodes, base_seed), None))
-            except Exception:  # noqa: BLE001 -- reported to the trainer, which raises it
-                conn.send((step, None, traceback.format_exc()))
-    except (EOFError, KeyboardInterrupt):
-        return
-    finally:
-        env.close()
+    with os.fdopen(read_fd, "rb") as jobs, os.fdopen(write_fd, "wb") as results:
+        env_factory, profile, seed = pickle.load(jobs)
+        env = env_factory(profile=profile, seed=seed)
+        try:
+            while True:
+                try:
+                    job = pickle.load(jobs)
+                except EOFError:
+                    return
+                if job is None:
+                    return
+                step, policy, episodes, base_seed = job
+                try:
+                    reply = (step, evaluate(policy, env, episodes, base_seed), None)
+                except Exception:  # noqa: BLE001 -- reported to the trainer, which raises it
+                    reply = (step, None, traceback.format_exc())
+                pickle.dump(reply, results)
+                results.flush()
+        finally:
+            env.close()
 
 
 class _Evaluations:
     """Greedy evaluations of snapshots of the policy, beside training in a worker process
     (``workers=1``, the second core) or inline (``workers=0``). Each evaluation sees the Q-network
     as it was when it was submitted and resets its own env to fixed seeds, so both modes give the
-    same figures; only the wall time differs."""
+    same figures; only the wall time differs. The worker is a plain child process over two pipes
+    (no multiprocessing helper processes that would outlive the run)."""
 
     def __init__(self, workers: int, env_factory: EnvFactory, profile: str, seed: int) -> None:
+        import pickle
+        import subprocess
+        import sys
+
         self.results: list[dict[str, Any]] = []
         self._pending = 0
-        self._proc = self._conn = self._env = None
-        if workers:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")  # never fork a process that holds torch's threads
-            self._conn, child = ctx.Pipe()
-            self._proc = ctx.Process(target=_evaluation_worker, args=(child, env_factory, profile, seed),
-                                     name="seqrank-eval", daemon=True)
-            self._proc.start()
-            child.close()
-        else:
+        self._proc = self._jobs = self._replies = self._env = None
+        if not workers:
             self._env = env_factory(profile=profile, seed=seed)
+            return
+        job_r, job_w = os.pipe()
+        res_r, res_w = os.pipe()
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+        code = f"from seqrank_core.training import _evaluation_worker; _evaluation_worker({job_r}, {res_w})"
+        try:
+            self._proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(job_r, res_w), env=env,
+                                          stdin=subprocess.DEVNULL)
+        finally:
+            os.close(job_r)
+            os.close(res_w)
+        self._jobs, self._replies = os.fdopen(job_w, "wb"), os.fdopen(res_r, "rb")
+        pickle.dump((env_factory, profile, seed), self._jobs)
+        self._jobs.flush()
 
     def submit(self, step: int, agent: DQNAgent, episodes: int, base_seed: int) -> None:
+        import pickle
+
         policy = GreedyPolicy(agent)
-        if self._conn is None:
+        if self._proc is None:
             self.results.append({"step": step, **evaluate(policy, self._env, episodes, base_seed)})
             return
-        self._conn.send((step, policy, episodes, base_seed))
+        pickle.dump((step, policy, episodes, base_seed), self._jobs)
+        self._jobs.flush()
         self._pending += 1
 
     def collect(self, wait: bool = False) -> list[dict[str, Any]]:
         """Finished evaluations so far, in step order (all of them with ``wait``)."""
-        while self._conn is not None and self._pending and (wait or self._conn.poll()):
+        import pickle
+        import select
+
+        while self._proc is not None and self._pending and (
+                wait or select.select([self._replies], [], [], 0)[0]):
             try:
-                step, result, error = self._conn.recv()
+                step, result, error = pickle.load(self._replies)
             except EOFError as exc:
-                raise RuntimeError(f"the evaluation worker died (exit code {self._proc.exitcode})") from exc
+                raise RuntimeError(f"the evaluation worker died (exit code {self._proc.poll()})") from exc
             self._pending -= 1
             if error:
                 raise RuntimeError(f"evaluation at step {step} failed in the worker:\n{error}")
@@ -330,18 +359,24 @@ class _Evaluations:
         return self.results
 
     def close(self) -> None:
+        import pickle
+
         if self._env is not None:
             self._env.close()
-        if self._proc is not None:
+            self._env = None
+        if self._proc is not None and not self._jobs.closed:
             try:
-                self._conn.send(None)
-            except (BrokenPipeError, OSError):
+                pickle.dump(None, self._jobs)
+                self._jobs.close()
+            except (BrokenPipeError, OSError, ValueError):
                 pass
-            self._proc.join(10.0)
-            if self._proc.is_alive():
+            try:
+                self._proc.wait(10.0)
+            except Exception:  # noqa: BLE001 -- TimeoutExpired: it must not outlive the run
                 self._proc.kill()
-                self._proc.join()
-            self._conn.close()
+                self._proc.wait()
+            self._replies.close()
+            self._proc = None
 
 
 def reward_accuracy(collector: PreferenceCollector, rng: np.random.Generator, n_pairs: int = 2_000) -> float:
@@ -552,7 +587,8 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
                 if service.reward_model_version != learner.reward_model_version:
                     status = service.status()
                     answers, pairs, heldout = status.feedback_count, status.pair_count, status.heldout_accuracy
-                    update = learner.set_reward_model(service.reward_model, service.reward_model_version)
+                    update = learner.set_reward_model(service.reward_model, service.reward_model_version,
+                                                  service.reward_model_answers)
                     metrics["reward_updates"].append({
                         "step": step, "version": learner.reward_model_version, "answers": answers, "pairs": pairs,
                         "train_accuracy": status.train_accuracy, "heldout_accuracy": heldout, **update})

@@ -32,9 +32,9 @@ ROOT = Path(__file__).resolve().parents[2]
 torch.set_num_threads(1)
 
 
-def _config(tmp_path: Path, method: str) -> TrainConfig:
+def _config(tmp_path: Path, method: str, min_reward_answers: int = 0) -> TrainConfig:
     return TrainConfig(
-        steps=700, method=method, out_dir=str(tmp_path / "train"), feedback_start=120, feedback_interval=90,
+        steps=700, method=method, min_reward_answers=min_reward_answers, out_dir=str(tmp_path / "train"), feedback_start=120, feedback_interval=90,
         answers_per_session=6, feedback_budget=30, segment_length=5, eval_interval=0, final_eval_episodes=2,
         checkpoint_interval=0, save_replay=False, eval_workers=0,
         dqn=DQNConfig(hidden_sizes=(32,), batch_size=32, learning_starts=100, target_update_interval=100),
@@ -58,7 +58,7 @@ def _node_style_run(config: TrainConfig, store: Path) -> tuple[list[tuple], Acti
         def on_model(self, version, model, status):
             latched.append(RewardModelMsg(version=version, format=REWARD_MODEL_FORMAT, obs_dim=obs_dim,
                                           n_actions=n_actions, ensemble_size=model.config.ensemble_size,
-                                          weights=model.to_bytes()))
+                                          weights=model.to_bytes(), feedback_count=service.reward_model_answers))
 
         def on_query(self, query):
             pass
@@ -90,16 +90,17 @@ def _node_style_run(config: TrainConfig, store: Path) -> tuple[list[tuple], Acti
             assert result.accepted, result.message
         if latched and latched[-1].version != learner.reward_model_version:  # policy node, between pushes
             load_reward_model(latched[-1], obs_dim, n_actions)
-            learner.set_reward_model_bytes(bytes(latched[-1].weights), latched[-1].version)
+            learner.set_reward_model_bytes(bytes(latched[-1].weights), latched[-1].version,
+                                           latched[-1].feedback_count)
         s = service.status()
         trace.append((step, s.feedback_count, s.pair_count, learner.reward_model_version))
     service.close()
     return trace, learner
 
 
-@pytest.mark.parametrize("method", ["root", "pairwise"])
-def test_train_and_the_node_loop_make_the_same_decisions(tmp_path: Path, method: str) -> None:
-    config = _config(tmp_path, method)
+@pytest.mark.parametrize("method,gate", [("root", 0), ("pairwise", 0), ("root", 18)])
+def test_train_and_the_node_loop_make_the_same_decisions(tmp_path: Path, method: str, gate: int) -> None:
+    config = _config(tmp_path, method, gate)
     trace: list[tuple] = []
     seen: dict[str, ActingLearner] = {}
 

@@ -215,7 +215,7 @@ class PolicyNode(Node):
         if msg is None or msg.version == self.learner.reward_model_version:
             return
         with self._state_lock:
-            self.learner.set_reward_model_bytes(bytes(msg.weights), int(msg.version))
+            self.learner.set_reward_model_bytes(bytes(msg.weights), int(msg.version), int(msg.feedback_count))
         self.get_logger().info(f"reward model v{msg.version}: relabelled {len(self.agent.buffer)} transitions")
 
     def _run(self) -> None:

@@ -185,7 +185,7 @@ class PreferenceNode(Node):
     def on_model(self, version: int, model, s) -> None:
         msg = RewardModel(version=version, format=REWARD_MODEL_FORMAT, obs_dim=self.config.obs_dim,
                           n_actions=self.config.n_actions, ensemble_size=int(model.config.ensemble_size),
-                          weights=model.to_bytes(), feedback_count=s.feedback_count,
+                          weights=model.to_bytes(), feedback_count=self.service.reward_model_answers,
                           pair_count=s.pair_count, train_accuracy=_f32(s.train_accuracy),
                           heldout_accuracy=_f32(s.heldout_accuracy))
         msg.header.stamp = self.get_clock().now().to_msg()
