@@ -72,8 +72,7 @@ def _ros_args(params: dict[str, object]) -> list[str]:
 def _record(args: argparse.Namespace) -> int:
     import threading
 
-    import rclpy
-
+    from seqrank_ros.node_utils import shutdown_rclpy
     from seqrank_ros.recorder import main as recorder_main
 
     params = {"output": args.output, "topics": ",".join(args.topics), "regex": args.regex,
@@ -81,21 +80,22 @@ def _record(args: argparse.Namespace) -> int:
               "max_bag_size_mb": args.max_bag_size_mb, "max_bag_duration_s": args.max_bag_duration}
     ros_args = _ros_args(params) + (["-p", "use_sim_time:=true"] if args.use_sim_time else [])
     if args.duration > 0:
-        timer = threading.Timer(args.duration, lambda: rclpy.ok() and rclpy.shutdown())
+        # try_shutdown, tolerating Ctrl-C's concurrent shutdown (rclpy.shutdown() raced it and
+        # uninstalled the signal handlers from this timer thread).
+        timer = threading.Timer(args.duration, shutdown_rclpy)
         timer.daemon = True
         timer.start()
     return recorder_main(ros_args)
 
 
 def _play(args: argparse.Namespace) -> int:
-    from seqrank_ros.node_utils import run_node
-    from seqrank_ros.player import PlayerNode
+    from seqrank_ros.player import main as player_main
 
     params = {"bag": args.bag, "rate": args.rate, "loop": args.loop, "topics": ",".join(args.topics),
               "exclude": args.exclude, "start_offset": args.start_offset, "clock": float(args.clock),
               "start_paused": args.start_paused, "delay": args.delay,
               "allow_truncated": args.allow_truncated}
-    return run_node(PlayerNode, threads=2, args=_ros_args(params))
+    return player_main(_ros_args(params))
 
 
 def _stamp(ns: int) -> str:

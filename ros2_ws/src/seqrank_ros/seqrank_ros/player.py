@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -36,6 +37,12 @@ from seqrank_ros.node_utils import run_node
 from seqrank_ros.params import declare_config
 
 SERVICE_PREFIX = "/rosbag2_player"
+#: Seconds the player waits, after the last message, for reliable readers to acknowledge it all.
+ACK_TIMEOUT = 2.0
+#: Longest single wait for acknowledgements (s): rclpy holds the GIL while it waits.
+ACK_SLICE = 0.02
+#: Seconds close() waits for the playback thread.
+JOIN_TIMEOUT = 10.0
 
 
 @dataclass(frozen=True)
@@ -108,6 +115,12 @@ class PlayerNode(Node):
                               ("toggle_paused", self._on_toggle), ("is_paused", self._on_is_paused),
                               ("play_next", self._on_play_next)):
             self.create_service(Trigger, f"{SERVICE_PREFIX}/{name}", handler)
+        # Playback ends the node through the executor that spins it: this guard condition's
+        # callback stops the spin, and run_node's main thread then closes, destroys and shuts
+        # down, in that order, alone. (The playback thread used to shut the context down itself
+        # while the main thread spun, and close() gave up joining it after 2 s, destroying the
+        # node under a thread still publishing or waiting for acks.)
+        self._done = self.create_guard_condition(self._on_done)
         self._thread = threading.Thread(target=self._play, name="playback", daemon=True)
         self._thread.start()
         self.get_logger().info(f"playing {self.reader.path}: {len(self._pubs)} topics, "
@@ -116,20 +129,45 @@ class PlayerNode(Node):
     # ------------------------------------------------------------------ playback
     def _play(self) -> None:
         try:
-            time.sleep(self.config.delay)
+            with self._cond:  # a stop (Ctrl-C) ends the delay at once
+                self._cond.wait_for(lambda: self._stop, timeout=self.config.delay)
             start = self.reader.start_time + int(self.config.start_offset * 1e9)
             while not self._stop:
                 self._play_once(start)
                 if not self.config.loop:
                     break
-            self.get_logger().info(f"playback finished: {self.published} messages published")
-            # Reliable readers may still be catching up: let them before the node goes away.
-            for pub in self._pubs.values():
-                pub.wait_for_all_acked(Duration(seconds=2.0))
+            if not self._stop:
+                self.get_logger().info(f"playback finished: {self.published} messages published")
+                self._wait_for_acks(ACK_TIMEOUT)
         except Exception as exc:  # noqa: BLE001 - report, do not die silently in a thread
-            self.get_logger().error(f"playback failed: {exc}")
+            if not self._stop:
+                self.get_logger().error(f"playback failed: {exc}")
         if self.config.exit_when_done and not self._stop:
-            self.context.try_shutdown()
+            self._done.trigger()
+
+    def _wait_for_acks(self, timeout: float) -> None:
+        """Let reliable readers catch up before the node goes away: at most ``timeout`` s for all
+        topics together, in short slices. rclpy's ``wait_for_all_acked`` holds the GIL for as long
+        as it waits (measured: a 3 s wait froze every other thread for 3 s), so one long wait per
+        topic kept the process from handling Ctrl-C for up to 2 s per topic whose reader had
+        stalled or died without a goodbye; a stop request ends the wait at once."""
+        deadline = time.monotonic() + timeout
+        pending = list(self._pubs.values())
+        while pending and not self._stop:
+            pending = [p for p in pending if not p.wait_for_all_acked(Duration(seconds=ACK_SLICE))]
+            if time.monotonic() >= deadline:
+                if pending:
+                    self.get_logger().warning(
+                        f"{len(pending)} topic(s) not acknowledged by every reader within {timeout} s: "
+                        "a reader may have stalled or died", throttle_duration_sec=1.0)
+                return
+
+    def _on_done(self) -> None:
+        """Playback is over (guard condition, in the executor): stop spinning; run_node closes."""
+        self.get_logger().info("playback done: shutting down")
+        executor = self.executor
+        if executor is not None:
+            executor.shutdown(timeout_sec=0)
 
     def _play_once(self, start: int) -> None:
         topics = set(self._pubs)
@@ -220,14 +258,23 @@ class PlayerNode(Node):
         return res
 
     def close(self) -> None:
+        """Stop playback and wait for the playback thread, before run_node destroys the node.
+
+        Every wait in that thread ends on ``_stop`` or within ACK_SLICE (a publish blocks at
+        most Fast DDS's max_blocking_time), so the join is short; its timeout only guards against
+        a middleware that never returns, which is then logged rather than hung on."""
         with self._cond:
             self._stop = True
             self._cond.notify_all()
-        self._thread.join(timeout=2.0)
+        self._thread.join(timeout=JOIN_TIMEOUT)
+        if self._thread.is_alive():
+            print(f"[rosbag2_player] the playback thread did not stop within {JOIN_TIMEOUT} s", file=sys.stderr)
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(PlayerNode, threads=2, args=args)
+    # One thread spins: the services answer at once, and the guard condition that ends
+    # playback then stops the spin from that same thread (no executor worker racing it).
+    return run_node(PlayerNode, threads=1, args=args)
 
 
 if __name__ == "__main__":
