@@ -7,12 +7,15 @@ peers on this host only, so parallel runs and other sessions on the machine do n
 from __future__ import annotations
 
 import atexit
+import ctypes
 import os
 import random
 import shutil
 import tempfile
 
 import pytest
+
+from tests import processes
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -57,3 +60,80 @@ def ros_env() -> dict[str, str]:
         pytest.skip(problem)
     return dict(os.environ)
 
+
+
+# ---------------------------------------------------------------------------- no process left behind
+#: Seconds a process the test left running gets to finish exiting before it is killed.
+LEFTOVER_GRACE = 10.0
+_PR_SET_CHILD_SUBREAPER = 36
+
+
+def _become_subreaper() -> bool:
+    """Make this pytest process the reaper of its orphaned descendants (Linux prctl): a child
+    that dies leaving a grandchild running (a benchmark killed on its timeout, its player still
+    up) re-parents the grandchild to pytest instead of init, so the checks below still see it."""
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return False
+
+
+_SUBREAPER = _become_subreaper()
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item):
+    # Processes alive before the test body ran: the ones a module- or class-scoped fixture
+    # started belong to that fixture, not to this test.
+    item.stash[_BEFORE_CALL] = processes.descendants()
+    return (yield)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+    """Kill what the test body started and left running once its fixtures are torn down; a test
+    that passed but leaked a process errors at teardown (a failed one is reported already)."""
+    try:
+        return (yield)
+    finally:
+        before = item.stash.get(_BEFORE_CALL, None)
+        if before is not None:
+            born = {k: v for k, v in processes.descendants().items() if k not in before}
+            left = processes.wait_gone(born, LEFTOVER_GRACE) if born else {}
+            if left:
+                processes.kill_all(left)
+                if not item.stash.get(_CALL_FAILED, False):
+                    raise AssertionError(f"the test left {len(left)} process(es) running after its teardown "
+                                         f"(killed now):\n{processes.describe(left)}")
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    report = yield
+    if report.when == "call" and report.failed:
+        item.stash[_CALL_FAILED] = True
+    return report
+
+
+_BEFORE_CALL = pytest.StashKey[dict]()
+_CALL_FAILED = pytest.StashKey[bool]()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Fail the run when a process the session started is still alive at its end (then kill it):
+    a hung node or player must not outlive the run that started it."""
+    left = processes.wait_gone(processes.descendants(), LEFTOVER_GRACE)
+    if not left:
+        return
+    processes.kill_all(left)
+    text = (f"{len(left)} process(es) started by this test session were still running at its end "
+            f"(killed now):\n{processes.describe(left)}")
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    if reporter is not None:
+        reporter.ensure_newline()
+        reporter.write_sep("=", "processes left running", red=True)
+        reporter.write_line(text)
+    else:  # pragma: no cover
+        print(text)
+    if session.exitstatus == pytest.ExitCode.OK:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED

@@ -10,17 +10,20 @@ from __future__ import annotations
 import json
 import math
 import re
-import subprocess
 import sys
 from pathlib import Path
+
+from tests import processes
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "tests" / "benchmarks"
 
 
 def _bench(name: str, *args: str, env: dict[str, str] | None = None, timeout: float = 300) -> str:
-    out = subprocess.run([sys.executable, str(BENCH / f"bench_{name}.py"), *args], cwd=ROOT, capture_output=True,
-                         text=True, timeout=timeout, env=env)
+    # In its own process group: on a timeout the script's own children (recorder, player, nodes)
+    # are killed with it instead of living on as orphans (tests.processes).
+    out = processes.run([sys.executable, str(BENCH / f"bench_{name}.py"), *args], cwd=ROOT,
+                        timeout=timeout, env=env)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     return out.stdout
 

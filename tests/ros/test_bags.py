@@ -4,7 +4,6 @@ recorder and the player across real processes over DDS, and offline reward learn
 from __future__ import annotations
 
 import io
-import signal
 import subprocess
 import sys
 import time
@@ -12,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tests import processes
 
 pytestmark = pytest.mark.usefixtures("ros_env")
 
@@ -176,19 +177,14 @@ def test_bag_info_and_csv_export(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------------------- processes
 def _ros_python(ros_env: dict[str, str], *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, *args], env=ros_env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    """A Python process in its own process group (tests.processes), output in a pipe."""
+    return processes.start([sys.executable, *args], env=ros_env, stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 15.0) -> str:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-    try:
-        out, _ = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out
+    """SIGINT to the process's group, then SIGKILL to the group if it is not gone in ``timeout``."""
+    return processes.stop(proc, timeout=timeout) or ""
 
 
 def _resume_when_matched(node, sub, player: subprocess.Popen) -> None:
@@ -260,8 +256,8 @@ def test_player_plays_intact_part_of_truncated_bag(tmp_path: Path, ros_env) -> N
     w.flush()
     data = w.files[0].read_bytes()
     w.files[0].write_bytes(data[: len(data) - 500])
-    refused = subprocess.run([sys.executable, "-m", "seqrank_cli.main", "bag", "play", str(bag)],
-                             env=ros_env, capture_output=True, text=True, timeout=30)
+    refused = processes.run([sys.executable, "-m", "seqrank_cli.main", "bag", "play", str(bag)],
+                            env=ros_env, timeout=30)
     assert refused.returncode == 1 and "truncated" in refused.stderr and "--allow-truncated" in refused.stderr
     from seqrank_ros.bagfile import BagReader
     intact = [m for m in BagReader(bag, allow_truncated=True).messages() if m.topic == "/joint_states"]
