@@ -27,6 +27,7 @@ from seqrank_interfaces.srv import ResetEpisode
 from seqrank_ros.conversions import pose_msg, sec_to_time, time_to_sec, yaw_quat_wxyz
 from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node
 from seqrank_ros.params import declare_config
+from seqrank_ros.validation import check_trajectory_limits, urdf_joint_limits
 
 JTC_TOPIC = "/scaled_joint_trajectory_controller/joint_trajectory"
 
@@ -114,6 +115,7 @@ class SimNode(Node):
         self._refused = 0
         self._executed = 0
         self._position_of = {name: i for i, name in enumerate(JOINT_NAMES)}
+        self._limits = urdf_joint_limits()
 
         self._clock_pub = self.create_publisher(Clock, "/clock", 100)
         self._joint_pub = self.create_publisher(JointState, "/joint_states", 100)
@@ -223,6 +225,9 @@ class SimNode(Node):
         if msg.points:  # parsed outside the lock: a long message must not stall the physics
             try:
                 parsed = trajectory_arrays(msg, self._position_of)
+                # The URDF's joint limits, as the UR controller enforces them, checked here
+                # whatever the follower (sim.controller) accepts: nothing beyond them runs.
+                check_trajectory_limits(*parsed, self._limits)
             except ValueError as exc:
                 parsed = exc
         with self._lock:
@@ -244,7 +249,12 @@ class SimNode(Node):
                     raise ValueError(f"header stamp {stamp:.3f} s lies in the past (now {self.sim_time():.3f} s)")
                 if self._paused_remainder is not None:
                     raise ValueError("the arm is paused; call /dashboard_client/play first")
-                self.arm.set_trajectory(t, q, qd, start_time=max(start, self.arm.time))
+                start = max(start, self.arm.time)
+                # The way from where the arm will be to the first point, too (the points
+                # themselves were checked above).
+                check_trajectory_limits(t[:1], q[:1], None, self._limits,
+                                        q_start=self.arm.follower.command(start)[0])
+                self.arm.set_trajectory(t, q, qd, start_time=start)
             except ValueError as exc:
                 self._refuse(str(exc))
                 return

@@ -10,7 +10,10 @@ ones: they sit far outside anything the arm, the sim or the task produce.
 
 from __future__ import annotations
 
+import functools
 import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,6 +69,79 @@ def ur5_joint_positions(msg) -> np.ndarray | None:
     if not np.all(np.isfinite(q) & (np.abs(q) <= MAX_ABS_JOINT)):
         raise ValueError(f"joint state: positions {q.tolist()} are not finite joint angles")
     return q
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Position and speed limits of the six joints, in JOINT_NAMES order (rad, rad/s)."""
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    velocity: tuple[float, ...]
+
+
+@functools.lru_cache(maxsize=4)
+def _urdf_limits(path: str) -> JointLimits:
+    joints = {j.get("name"): j for j in ET.parse(path).getroot().findall("joint")}  # not <transmission>s
+    lower, upper, velocity = [], [], []
+    for name in JOINT_NAMES:
+        limit = joints[name].find("limit") if name in joints else None
+        if limit is None:
+            raise ValueError(f"joint {name!r} or its <limit> missing in {path}")
+        lower.append(float(limit.get("lower")))
+        upper.append(float(limit.get("upper")))
+        velocity.append(float(limit.get("velocity")))
+    return JointLimits(tuple(lower), tuple(upper), tuple(velocity))
+
+
+def urdf_joint_limits() -> JointLimits:
+    """The ``<limit lower upper velocity>`` of each UR-5 joint in the URDF (``ur5_urdf_path``)."""
+    from seqrank_core.robot import ur5_urdf_path
+
+    return _urdf_limits(str(ur5_urdf_path()))
+
+
+#: Slack on the limits for rounding in a planner's output (rad, rad/s): a point planned exactly at
+#: a limit and written out in floating point must not be refused.
+LIMIT_SLACK = 1e-6
+
+
+def check_trajectory_limits(t: np.ndarray, q: np.ndarray, qd: np.ndarray | None, limits: JointLimits,
+                            q_start: np.ndarray | None = None) -> None:
+    """A joint trajectory (times from start, positions and optional velocities in JOINT_NAMES
+    order) keeps within the URDF's joint limits, as the UR controller requires: every position
+    within [lower, upper], every given velocity and every velocity implied by consecutive points
+    (and by ``q_start`` to the first point, when its time is > 0) at most the joint's speed limit.
+    ValueError naming the point, joint, value and limit otherwise."""
+    lower, upper, vmax = (np.asarray(v) for v in (limits.lower, limits.upper, limits.velocity))
+    outside = (q < lower - LIMIT_SLACK) | (q > upper + LIMIT_SLACK)
+    if np.any(outside):
+        k, j = np.argwhere(outside)[0]
+        raise ValueError(f"point {k}: {JOINT_NAMES[j]} at {q[k, j]:.4f} rad is beyond its URDF position "
+                         f"limits [{lower[j]:.4f}, {upper[j]:.4f}]")
+    if qd is not None:
+        over = np.abs(qd) > vmax + LIMIT_SLACK
+        if np.any(over):
+            k, j = np.argwhere(over)[0]
+            raise ValueError(f"point {k}: {JOINT_NAMES[j]} velocity {qd[k, j]:.4f} rad/s is beyond its URDF "
+                             f"velocity limit {vmax[j]:.4f} rad/s")
+    times, points = np.asarray(t, dtype=np.float64), np.asarray(q, dtype=np.float64)
+    first = 0
+    if q_start is not None and times.size and times[0] > 0.0:
+        times, points, first = np.concatenate([[0.0], times]), np.vstack([q_start, points]), -1
+    if times.size < 2:
+        return
+    dt = np.diff(times)
+    if np.any(dt <= 0.0):
+        k = int(np.argmax(dt <= 0.0)) + first
+        raise ValueError(f"times from start must increase; point {k + 1} is not after point {k}")
+    implied = np.abs(np.diff(points, axis=0)) / dt[:, None]
+    over = implied > vmax + LIMIT_SLACK
+    if np.any(over):
+        k, j = np.argwhere(over)[0]
+        seg = "from the current position to point 0" if k + first < 0 else f"from point {k + first} to {k + first + 1}"
+        raise ValueError(f"{JOINT_NAMES[j]} would move at {implied[k, j]:.4f} rad/s {seg}, beyond its URDF "
+                         f"velocity limit {vmax[j]:.4f} rad/s")
 
 
 def check_speed_scaling(value: float) -> float:
