@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--width", type=int, default=None, help="rendered frame width in pixels (default 240)")
     parser.add_argument("--height", type=int, default=None, help="rendered frame height in pixels (default 180)")
     parser.add_argument("--frame-ms", type=int, default=None, help="milliseconds per animation step (default 450)")
-    parser.add_argument("--profile", choices=("nominal", "real"), default=None,
+    parser.add_argument("--profile", choices=("nominal", "shifted", "real"), default=None,
                         help="sim profile whose block size is drawn (default nominal)")
 
 

@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nodes", default=None,
                         help="comma-separated nodes to start (default: sim,motion,policy,preference,"
                         "teacher,recorder; also: console)")
-    parser.add_argument("--profile", choices=("nominal", "real"), default="nominal",
+    parser.add_argument("--profile", choices=("nominal", "shifted", "real"), default="nominal",
                         help="sim profile (default: nominal)")
     parser.add_argument("--method", choices=("root", "sequential", "pairwise"), default="root",
                         help="comparison method of the preference node (default: root)")

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
-from sim.profiles import NOMINAL, REAL, Profile, ProfileRanges, get_profile  # noqa: E402
+from sim.profiles import NOMINAL, REAL, SHIFTED, Profile, ProfileRanges, get_profile  # noqa: E402
 
 if TYPE_CHECKING:
     from sim.env import OBS_NAMES, PushEnv, PushEnvConfig, make_env
@@ -25,7 +25,7 @@ _LAZY = {"make_env": "sim.env", "PushEnv": "sim.env", "PushEnvConfig": "sim.env"
 
 __all__ = [
     "make_env", "PushEnv", "PushEnvConfig", "OBS_NAMES",
-    "Profile", "ProfileRanges", "NOMINAL", "REAL", "get_profile",
+    "Profile", "ProfileRanges", "NOMINAL", "SHIFTED", "REAL", "get_profile",
 ]
 
 

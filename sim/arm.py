@@ -392,12 +392,15 @@ class SimArm:
         return float(np.linalg.norm(self.data.qvel[self._block_dofadr : self._block_dofadr + 3]))
 
     def observed_block_pose(self) -> tuple[FloatArray, float]:
-        """``(xy, yaw)`` of the block as a camera would see it: the truth plus the profile's noise.
+        """``(xy, yaw)`` of the block as a camera would see it: the truth plus the profile's
+        calibration offset and noise.
 
         Each call draws fresh noise from the arm's own generator (reseeded at every reset).
         """
         xy, yaw = self.block_xy, self.block_yaw
         p = self.profile
+        if p.obs_offset_xy != (0.0, 0.0):
+            xy = xy + np.asarray(p.obs_offset_xy)
         if p.obs_noise_xy > 0.0:
             xy = xy + self._noise_rng.normal(0.0, p.obs_noise_xy, size=2)
         if p.obs_noise_yaw > 0.0:

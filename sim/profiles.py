@@ -1,31 +1,40 @@
-"""Physical profiles of the push scene: ``nominal`` (pre-training) and ``real`` (shifted).
+"""Physical profiles of the push scene: ``nominal`` (pre-training), ``real`` and ``shifted``.
 
 A :class:`Profile` fixes everything about the scene that differs between the simulator used for
 pre-training and the real arm: contact friction, the block's mass and size, noise on the
 *observed* block pose, actuation latency and how stiffly the joint servos track their setpoints.
-The ``real`` profile stands in for the physical UR-5 when fine-tuning is tested without a robot;
-the shifts are the ones a sim-to-real transfer typically meets (a slipperier table, a heavier and
-slightly larger block, a camera with a few millimetres of noise, a 40 ms command pipeline, and a
-softer servo loop).
+The ``real`` profile stands in for the physical UR-5 when fine-tuning is tested without a robot,
+following the authors' real-arm setup: 7 cm pushes on the arm against 5 cm in simulation, a
+systematic calibration offset of the perceived block (1.5 cm, -1 cm: 1.8 cm), and a heavier,
+grippier block, on top of ``shifted``. ``shifted`` (the ``real`` of earlier releases, which the
+first Table 4 figures used) holds the shifts a sim-to-real transfer typically meets: a camera
+with a few millimetres of noise, a 40 ms command pipeline, a softer servo loop, a slipperier
+table and a heavier, slightly larger block.
 
 Every number is a parameter: build your own with ``Profile(...)`` /
 ``dataclasses.replace(nominal, ...)``, or draw a randomised profile with
 ``ProfileRanges().sample(rng)`` for domain randomisation.
 
-==========================  ==========  ==========  ==============================
-field                       nominal     real        unit
-==========================  ==========  ==========  ==============================
-``table_friction``          0.50        0.35        sliding coefficient block-table
-``pusher_friction``         0.30        0.21        sliding coefficient pusher-block
-``block_mass``              0.10        0.15        kg
-``block_size``              0.050       0.055       m (edge of the cube)
-``obs_noise_xy``            0.0         0.003       m (std, per axis)
-``obs_noise_yaw``           0.0         0.0349      rad (std; 2 degrees)
-``actuation_latency``       0.0         0.040       s
-``servo_frequency``         8.0         4.0         Hz (PD natural frequency)
-``servo_damping_ratio``     1.0         0.7         (critical = 1)
-``push_distance``           0.05        0.05        m per action
-==========================  ==========  ==========  ==============================
+==========================  ==========  ==========  ==============  ==============================
+field                       nominal     shifted     real            unit
+==========================  ==========  ==========  ==============  ==============================
+``table_friction``          0.50        0.35        0.60            sliding coefficient block-table
+``pusher_friction``         0.30        0.21        0.45            sliding coefficient pusher-block
+``block_mass``              0.10        0.15        0.25            kg
+``block_size``              0.050       0.055       0.055           m (edge of the cube)
+``obs_noise_xy``            0.0         0.003       0.003           m (std, per axis)
+``obs_noise_yaw``           0.0         0.0349      0.0349          rad (std; 2 degrees)
+``obs_offset_xy``           (0, 0)      (0, 0)      (0.015, -0.01)  m (calibration error)
+``actuation_latency``       0.0         0.040       0.040           s
+``servo_frequency``         8.0         4.0         4.0             Hz (PD natural frequency)
+``servo_damping_ratio``     1.0         0.7         0.7             (critical = 1)
+``push_distance``           0.05        0.05        0.07            m per action
+==========================  ==========  ==========  ==============  ==============================
+
+Measured (``docs/benchmarks.md``): the true-reward DQN pre-trained 20k pushes on ``nominal``
+still succeeds 1.00 zero-shot on ``real``, as on ``shifted``: a closed-loop policy that re-observes
+after every push and pushes roughly toward the target converges under any shift that keeps each
+push within 45 degrees of its heading and shorter than about twice the 5 cm success radius.
 """
 
 from __future__ import annotations
@@ -36,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Profile", "ProfileRanges", "NOMINAL", "REAL", "PROFILES", "get_profile"]
+__all__ = ["Profile", "ProfileRanges", "NOMINAL", "SHIFTED", "REAL", "PROFILES", "get_profile"]
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,10 @@ class Profile:
     """Damping ratio of each joint's PD loop (1 = critically damped)."""
     push_distance: float = 0.05
     """Default distance (m) the pusher travels along the heading for one action."""
+    obs_offset_xy: tuple[float, float] = (0.0, 0.0)
+    """Systematic calibration error (m, in ``base``) added to the *observed* block x and y: a
+    camera-to-base extrinsic that is a little off. The planner aims the pusher at the observed
+    block, so an offset makes pushes hit off-centre or land on the block's face."""
 
     def __post_init__(self) -> None:
         positive = {
@@ -88,6 +101,11 @@ class Profile:
         for field, value in non_negative.items():
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"Profile.{field} must be finite and >= 0, got {value!r}")
+        offset = tuple(float(v) for v in self.obs_offset_xy)
+        if len(offset) != 2 or not all(math.isfinite(v) and abs(v) <= 0.1 for v in offset):
+            raise ValueError(f"Profile.obs_offset_xy must be two finite values within +-0.1 m, got "
+                             f"{self.obs_offset_xy!r}")
+        object.__setattr__(self, "obs_offset_xy", offset)
         if not 0.01 <= self.block_size <= 0.2:
             raise ValueError(f"Profile.block_size must lie in [0.01, 0.2] m, got {self.block_size!r}")
         if self.actuation_latency > 1.0:
@@ -99,8 +117,8 @@ class Profile:
 NOMINAL = Profile()
 """The simulator used for pre-training."""
 
-REAL = Profile(
-    name="real",
+SHIFTED = Profile(
+    name="shifted",
     table_friction=0.35,  # x0.7
     pusher_friction=0.21,  # x0.7
     block_mass=0.15,  # x1.5
@@ -111,13 +129,22 @@ REAL = Profile(
     servo_frequency=4.0,
     servo_damping_ratio=0.7,
 )
-"""A shifted simulator standing in for the real arm (see the module table)."""
+"""A shifted simulator: friction, mass, size, noise, latency, servo (the module table)."""
 
-PROFILES: dict[str, Profile] = {"nominal": NOMINAL, "real": REAL}
+REAL = dataclasses.replace(
+    SHIFTED, name="real",
+    push_distance=0.07,  # 7 cm pushes on the authors' arm, 5 cm in simulation
+    obs_offset_xy=(0.015, -0.010),  # 1.8 cm camera-to-base calibration error
+    block_mass=0.25, table_friction=0.60, pusher_friction=0.45,  # a heavier, grippier block
+)
+"""Stands in for the real arm (the authors' setup on top of ``shifted``; the module table)."""
+
+PROFILES: dict[str, Profile] = {"nominal": NOMINAL, "shifted": SHIFTED, "real": REAL}
 
 
 def get_profile(name: str | Profile) -> Profile:
-    """The profile called ``name`` (``"nominal"`` or ``"real"``); a :class:`Profile` passes through."""
+    """The profile called ``name`` (``"nominal"``, ``"shifted"`` or ``"real"``); a
+    :class:`Profile` passes through."""
     if isinstance(name, Profile):
         return name
     try:

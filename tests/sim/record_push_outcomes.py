@@ -33,7 +33,7 @@ from sim import make_env  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "data" / "push_outcomes.json"
 #: (profile, episodes); seeds are 1000 + episode index.
-EPISODES: tuple[tuple[str, int], ...] = (("nominal", 28), ("real", 10))
+EPISODES: tuple[tuple[str, int], ...] = (("nominal", 28), ("shifted", 10))  # "shifted": recorded as "real" before it was renamed
 PUSHES_PER_EPISODE = 3
 
 

@@ -1,7 +1,7 @@
 """Speed work must not change what a push does: a fixed set of pushes against a recorded fixture.
 
 ``data/push_outcomes.json`` holds the outcomes of the pushes of
-:func:`tests.sim.record_push_outcomes.push_set` (59 pushes: 44 ``nominal``, 15 ``real``,
+:func:`tests.sim.record_push_outcomes.push_set` (59 pushes: 44 ``nominal``, 15 ``shifted``,
 chained up to 3 per episode, the block at random yaws), recorded with the physics and planner
 as they were before the speed work (4 ms steps, no sleeping, a fixed 0.2 s settle, the
 planner's original IK and knots). Re-running them now must give the same outcomes within the

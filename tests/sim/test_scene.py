@@ -13,7 +13,7 @@ import pytest
 from seqrank_core.motion import MotionConfig, PushPlanner
 from seqrank_core.robot import HOME_Q, JOINT_NAMES, WORKSPACE_CENTER
 from sim.arm import SimArm, yaw_from_quat
-from sim.profiles import NOMINAL, REAL, Profile, ProfileRanges, get_profile
+from sim.profiles import NOMINAL, REAL, SHIFTED, Profile, ProfileRanges, get_profile
 from sim.scene import (
     BLOCK_BODY,
     PUSHER_GEOM,
@@ -113,7 +113,7 @@ def test_execute_settles_until_at_rest_and_counts_physics_steps(planner) -> None
     np.testing.assert_allclose(runs[True], runs[False], atol=1e-4)
 
 
-@pytest.mark.parametrize("profile", ["nominal", "real"])
+@pytest.mark.parametrize("profile", ["nominal", "shifted", "real"])
 def test_push_along_plus_x_moves_the_block_about_5_cm_only_during_contact(profile, planner) -> None:
     arm = SimArm(profile, seed=2)
     cfg = dataclasses.replace(planner.config, block_half_size=arm.profile.block_size / 2)
@@ -164,7 +164,9 @@ def test_observation_noise_only_on_the_observed_pose() -> None:
     np.testing.assert_array_equal(xy, nominal.block_xy)
     assert yaw == nominal.block_yaw
     samples = np.array([real.observed_block_pose()[0] - real.block_xy for _ in range(400)])
-    assert np.std(samples) == pytest.approx(REAL.obs_noise_xy, rel=0.15)
+    assert np.std(samples, axis=0) == pytest.approx([REAL.obs_noise_xy] * 2, rel=0.2)
+    # The calibration offset is systematic: the mean error is the offset, not zero.
+    np.testing.assert_allclose(samples.mean(axis=0), REAL.obs_offset_xy, atol=0.001)
     true_before = real.block_xy
     real.step(10)
     np.testing.assert_allclose(real.block_xy, true_before, atol=1e-6)
@@ -186,16 +188,25 @@ def test_reset_spawns_within_ranges_and_is_seeded() -> None:
 
 
 def test_profiles_differ_as_documented() -> None:
-    assert get_profile("nominal") is NOMINAL and get_profile("real") is REAL
-    assert REAL.table_friction == pytest.approx(0.7 * NOMINAL.table_friction)
-    assert REAL.pusher_friction == pytest.approx(0.7 * NOMINAL.pusher_friction)
-    assert REAL.block_mass == pytest.approx(1.5 * NOMINAL.block_mass)
-    assert (NOMINAL.block_size, REAL.block_size) == (0.05, 0.055)
-    assert REAL.obs_noise_xy == 0.003 and REAL.obs_noise_yaw == pytest.approx(math.radians(2))
-    assert REAL.actuation_latency == 0.04 and NOMINAL.actuation_latency == 0.0
-    assert REAL.servo_frequency < NOMINAL.servo_frequency
-    assert REAL.push_distance == NOMINAL.push_distance == 0.05
-    real_model, nominal_model = build_model(REAL), build_model(NOMINAL)
+    assert get_profile("nominal") is NOMINAL and get_profile("real") is REAL and get_profile("shifted") is SHIFTED
+    assert SHIFTED.table_friction == pytest.approx(0.7 * NOMINAL.table_friction)
+    assert SHIFTED.pusher_friction == pytest.approx(0.7 * NOMINAL.pusher_friction)
+    assert SHIFTED.block_mass == pytest.approx(1.5 * NOMINAL.block_mass)
+    assert (NOMINAL.block_size, SHIFTED.block_size, REAL.block_size) == (0.05, 0.055, 0.055)
+    for p in (SHIFTED, REAL):
+        assert p.obs_noise_xy == 0.003 and p.obs_noise_yaw == pytest.approx(math.radians(2))
+        assert p.actuation_latency == 0.04 and p.servo_frequency < NOMINAL.servo_frequency
+    assert NOMINAL.actuation_latency == 0.0
+    assert SHIFTED.push_distance == NOMINAL.push_distance == 0.05
+    # The authors' real arm on top of the shift: 7 cm pushes, a 1.8 cm calibration offset, a
+    # heavier and grippier block.
+    assert REAL.push_distance == 0.07
+    assert math.hypot(*REAL.obs_offset_xy) == pytest.approx(0.018, abs=0.001)
+    assert REAL.block_mass > SHIFTED.block_mass and REAL.table_friction > NOMINAL.table_friction
+    assert NOMINAL.obs_offset_xy == SHIFTED.obs_offset_xy == (0.0, 0.0)
+    with pytest.raises(ValueError, match="obs_offset_xy"):
+        Profile(obs_offset_xy=(0.5, 0.0))
+    real_model, nominal_model = build_model(SHIFTED), build_model(NOMINAL)
     assert real_model.geom("block").size[0] == pytest.approx(0.0275)
     assert real_model.geom("table").friction[0] == pytest.approx(0.35)
     assert real_model.actuator_gainprm[0, 0] < nominal_model.actuator_gainprm[0, 0]
