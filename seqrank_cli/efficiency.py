@@ -10,24 +10,26 @@ from __future__ import annotations
 import argparse
 import json
 
-HELP = "Monte Carlo feedback efficiency (pairs per answer) of pairwise / sequential / root"
+HELP = "Monte Carlo feedback efficiency (pairs per answer) of pairwise / sequential / root / insertion"
 DESCRIPTION = (
     "Simulate N answers of a noiseless oracle over random total orders (segment values a "
     "random permutation) with the real comparison code, and report mean labelled pairs and "
-    "efficiency = pairs / N beside reference values for the paper's Table 1 (best case, worst "
-    "case, expectation; derived in docs/seqrank.md). With --json the last line is a JSON object."
+    "efficiency = pairs / N beside the paper's Table 1 average (pairwise, sequential, root) and our "
+    "own derivations (best case, worst case, exact expectation; docs/seqrank.md). With --json the "
+    "last line is a JSON object."
 )
 
 #: Where the reference values come from (printed, and put in the JSON).
 REFERENCE_NOTE = (
-    "reference values derived in docs/seqrank.md; the text of the paper's Table 1 was not "
-    "available offline, so these are derivations, not copied figures"
+    "paper: the average of the paper's Table 1 (sequential 1.392 (N - 0.324), root "
+    "2 (N + 1 - H_{N+1}); insertion is ours, not in the paper); exact, best, worst and fair-coin "
+    "values are our derivations (docs/seqrank.md)"
 )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``seqrank efficiency``."""
-    parser.add_argument("--method", choices=["pairwise", "sequential", "root"], default="root",
+    parser.add_argument("--method", choices=["pairwise", "sequential", "root", "insertion"], default="root",
                         help="comparison method (default: root)")
     parser.add_argument("--feedback", type=int, default=100, metavar="N",
                         help="answers per trial (default: 100)")
@@ -54,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
           f"range {result.min_pairs}..{result.max_pairs})")
     print(f"efficiency  {result.efficiency:.4f} +- {result.stderr_pairs / result.feedback:.4f} (pairs / N)")
     print(f"reference   best {result.best_efficiency:.4f}   worst {result.worst_efficiency:.4f}")
+    paper = "not in the paper" if result.paper_efficiency is None else f"{result.paper_efficiency:.4f}"
+    print(f"paper       Table 1 average pairs / N = {paper}")
     print(f"derived     E[pairs]/N = {result.expected_efficiency:.4f} over random total orders; "
           f"{result.coin_model_efficiency:.4f} if answers were independent fair coins")
     print(f"note        {REFERENCE_NOTE}")

@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "teacher,recorder; also: console)")
     parser.add_argument("--profile", choices=("nominal", "shifted", "real"), default="nominal",
                         help="sim profile (default: nominal)")
-    parser.add_argument("--method", choices=("root", "sequential", "pairwise"), default="root",
+    parser.add_argument("--method", choices=("root", "sequential", "pairwise", "insertion"), default="root",
                         help="comparison method of the preference node (default: root)")
     parser.add_argument("--teacher", default="oracle",
                         help="scripted teacher preset: oracle, stochastic, mistake, skip, equal, myopic")

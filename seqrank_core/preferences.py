@@ -50,11 +50,14 @@ class CollectorConfig:
     """Preference collection and reward-model update schedule."""
 
     method: str = "root"
-    """Comparison method: ``pairwise``, ``sequential`` or ``root``."""
+    """Comparison method: ``pairwise``, ``sequential``, ``root`` or ``insertion``."""
     answers_per_update: int = 20
     """N: answers per session; the reward model is trained after each session."""
     carry_ranking: bool = False
     """Keep the ranking tree across sessions (default: a fresh tree per session, as the paper)."""
+    insertion_max_list: int = 0
+    """insertion only: most segments its ranked list keeps, the oldest evicted beyond (0: no
+    limit); with ``carry_ranking`` this bounds the list carried across sessions."""
     train_reward_model: bool = True
     """Train the reward model at the end of each session."""
     reinit_reward_model: bool = False
@@ -80,6 +83,9 @@ class CollectorConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {sorted(METHODS)}, got {self.method!r}")
+        if self.insertion_max_list < 0 or (self.insertion_max_list and self.method != "insertion"):
+            raise ValueError(f"insertion_max_list must be >= 0, and 0 unless method is insertion; "
+                             f"got {self.insertion_max_list} with method {self.method!r}")
         if self.answers_per_update < 1:
             raise ValueError(f"answers_per_update must be >= 1, got {self.answers_per_update}")
         if not 0.0 <= self.holdout_fraction < 1.0:
@@ -209,7 +215,7 @@ class PreferenceCollector:
         return RewardModel(self.obs_dim, self.n_actions, self.config.reward, self.config.reward_seed)
 
     def _reset_ranking(self) -> None:
-        self._method: ComparisonMethod = make_method(self.config.method)
+        self._method: ComparisonMethod = make_method(self.config.method, self.config.insertion_max_list)
         self._session_windows: set[tuple[int, int]] = set()  # windows used this session
         self._past_pairs: list[tuple[int, int, float]] = []
         self._past_conflicts = self._past_segments = 0
@@ -265,7 +271,12 @@ class PreferenceCollector:
         taken.add((defender.episode, defender.start_step))
         # The challenger is always a window new to this session (M = N + 1 segments per
         # session): comparing a window with itself, or re-asking a ranked one, adds nothing.
-        challenger = self._draw(taken)
+        # A method may pin it instead (insertion: the segment whose bracket is still open).
+        challenger_id = self._method.challenger()
+        if challenger_id is not None:
+            challenger = self._segments[challenger_id]
+        else:
+            challenger = self._draw(taken)
         if challenger is None:
             return None
         for seg in (defender, challenger):
@@ -419,7 +430,7 @@ class PreferenceCollector:
             self._past_pairs.extend(graph.pairs())
             self._past_conflicts += graph.conflict_count
             self._past_segments += len(graph)
-            self._method = make_method(self.config.method)
+            self._method = make_method(self.config.method, self.config.insertion_max_list)
             self._session_windows = set()
 
     def answer_with(self, teacher: ScriptedTeacher, rng: np.random.Generator) -> SubmitResult | None:

@@ -55,7 +55,7 @@ EnvFactory = Callable[..., Any]
 """``env_factory(profile=str, seed=int) -> gymnasium.Env`` with ``Discrete`` actions and
 ``info["true_reward"]``, ``info["success"]`` (``sim.make_env`` is the real one)."""
 
-METHODS = ("pairwise", "sequential", "root")
+METHODS = ("pairwise", "sequential", "root", "insertion")
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,7 @@ class TrainConfig:
     steps: int = 20_000
     """Environment steps (pushes) of the run."""
     method: str = "root"
-    """Comparison method: ``pairwise``, ``sequential`` or ``root`` (SeqRank)."""
+    """Comparison method: ``pairwise``, ``sequential`` or ``root`` (SeqRank), or ``insertion`` (ours)."""
     teacher: str = "oracle"
     """Scripted B-Pref teacher: oracle, stochastic, mistake, skip, equal or myopic."""
     teacher_beta: float | None = None

@@ -62,6 +62,7 @@ def _same_state(a: PreferenceCollector, b: PreferenceCollector) -> None:
     for name in STATUS_FIELDS:
         assert getattr(sb, name) == getattr(sa, name), name
     assert b.method.defender() == a.method.defender()
+    assert b.method.challenger() == a.method.challenger()  # insertion: the open bracket's segment
     assert [r for r in b.answers] == [r for r in a.answers]
 
 
@@ -74,7 +75,7 @@ def _same_segment(x, y) -> None:
         np.testing.assert_array_equal(ax, ay)
 
 
-@pytest.mark.parametrize("method", ["root", "sequential", "pairwise"])
+@pytest.mark.parametrize("method", ["root", "sequential", "pairwise", "insertion"])
 def test_round_trip_rebuilds_the_collector(tmp_path: Path, method: str) -> None:
     path = label_store_path(tmp_path)
     labels = [1, 2, 4, 3, 1, 1, 2, 2]  # skip and equal included; 8 answers = 2 sessions of 3 + 2
@@ -151,10 +152,10 @@ def test_the_file_holds_every_answer_once_with_its_segments(tmp_path: Path) -> N
     db.close()
 
 
-@given(method=st.sampled_from(["root", "sequential", "pairwise"]),
+@given(method=st.sampled_from(["root", "sequential", "pairwise", "insertion"]),
        labels=st.lists(st.sampled_from([1, 2, 3, 4]), min_size=1, max_size=14),
        n=st.integers(1, 5), resume_n=st.integers(1, 6))
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=20, deadline=None)
 def test_any_answer_sequence_resumes_to_the_same_pairs(method, labels, n, resume_n) -> None:
     """Even under another answers_per_update: the log's sessions are replayed, not regrouped."""
     cfg = replace(_config(method, n), train_reward_model=False)
@@ -170,6 +171,7 @@ def test_any_answer_sequence_resumes_to_the_same_pairs(method, labels, n, resume
         assert ("answers_per_update" in changed) == (resume_n != n)
     assert r.labelled_pairs() == c.labelled_pairs()
     assert (r.feedback_count, r.status().session_index) == (c.feedback_count, c.status().session_index)
+    assert (r.method.defender(), r.method.challenger()) == (c.method.defender(), c.method.challenger())
 
 
 def test_a_failed_write_refuses_the_answer_and_changes_nothing(tmp_path: Path) -> None:
