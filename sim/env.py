@@ -6,8 +6,8 @@ along ``psi_k = k pi/4``, counter-clockwise from +x of ``base``. The push is pla
 (approach behind the block, descend, push, retreat), and the resulting joint trajectory is run
 through :class:`~sim.controller.TrajectoryFollower` and the joint PD actuators by
 :class:`~sim.arm.SimArm` (the same code the ROS sim node runs). The block moves only because
-the pusher touches it. The planner's push segment starts ``prepush_margin`` short of the block
-face, so the env asks for ``push_distance + prepush_margin`` to move the block ``push_distance``.
+the pusher touches it. ``plan_push`` takes the block's travel, ``push_distance``, and starts its
+push segment ``prepush_margin`` short of the block face itself.
 
 Observation, headings, true reward and episode end are the task's
 (:mod:`seqrank_core.task`, shared with the policy node): the observation is built from the

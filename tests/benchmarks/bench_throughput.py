@@ -112,8 +112,8 @@ def bench_planning(pushes: int, seed: int = 0) -> dict[str, Any]:
     from seqrank_core.robot import HOME_Q, WORKSPACE_CENTER
 
     planner = PushPlanner(MotionConfig())
-    planner.plan_push(np.array(HOME_Q), np.array(WORKSPACE_CENTER), 0, 0.06)  # warm-up
-    r = bench_motion.plan_pushes(planner, np.random.default_rng(seed), pushes, 10, 0.06)
+    planner.plan_push(np.array(HOME_Q), np.array(WORKSPACE_CENTER), 0, 0.05)  # warm-up (5 cm of block travel)
+    r = bench_motion.plan_pushes(planner, np.random.default_rng(seed), pushes, 10, 0.05)
     ms = np.asarray(r["plan_s"]) * 1e3
     return {"pushes": pushes, "unreachable": r["failures"], "ms_p50": float(np.median(ms)),
             "ms_p99": _pct(ms, 99), "ms_max": float(ms.max())}
