@@ -31,8 +31,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
-"""``reward_fn(observations float32[N, obs_dim], actions int64[N]) -> float32[N]``."""
+RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""``reward_fn(observations float32[N, obs_dim], actions int64[N], next_observations
+float32[N, obs_dim]) -> float32[N]`` (a transition reward; ``RewardModel.step_rewards``)."""
 
 
 @dataclass(frozen=True)
@@ -186,10 +187,11 @@ class ReplayBuffer:
         self.size = min(self.size + 1, self.capacity)
 
     def relabel(self, reward_fn: RewardFn, chunk_size: int = 4096) -> None:
-        """Replace every stored training reward by ``reward_fn(s, a)`` (PEBBLE's relabelling)."""
+        """Replace every stored training reward by ``reward_fn(s, a, s')`` (PEBBLE's relabelling)."""
         for start in range(0, self.size, chunk_size):
             stop = min(start + chunk_size, self.size)
-            new = np.asarray(reward_fn(self.observations[start:stop], self.actions[start:stop]))
+            new = np.asarray(reward_fn(self.observations[start:stop], self.actions[start:stop],
+                                       self.next_observations[start:stop]))
             if new.shape != (stop - start,):
                 raise ValueError(f"reward_fn returned shape {new.shape}, expected ({stop - start},)")
             if not np.all(np.isfinite(new)):
@@ -292,7 +294,7 @@ class DQNAgent:
             return self.q_network(torch.as_tensor(obs, dtype=torch.float32).reshape(-1, self.obs_dim)).numpy()
 
     def relabel(self, reward_fn: RewardFn) -> None:
-        """Relabel the whole replay buffer with ``reward_fn(s, a)`` (call on every reward update)."""
+        """Relabel the whole replay buffer with ``reward_fn(s, a, s')`` (call on every reward update)."""
         self.buffer.relabel(reward_fn)
 
     def update(self) -> dict[str, float] | None:

@@ -130,11 +130,12 @@ class ActingLearner:
         return self.agent.greedy_action(obs)
 
     # -------------------------------------------------------------------------------- learning
-    def learned_reward(self, obs: np.ndarray, action: int) -> float:
-        """Normalised r_hat(s, a) of one step (0 before the first reward model)."""
+    def learned_reward(self, obs: np.ndarray, action: int, next_obs: np.ndarray) -> float:
+        """Normalised r_hat(s, a, s') of one step (0 before the first reward model)."""
         if self.reward_model is None:
             return 0.0
-        raw = float(self.reward_model.step_rewards(np.asarray(obs, np.float32)[None], np.array([int(action)]))[0])
+        raw = float(self.reward_model.step_rewards(np.asarray(obs, np.float32)[None], np.array([int(action)]),
+                                                   np.asarray(next_obs, np.float32)[None])[0])
         return (raw - self.reward_mean) / self.reward_std
 
     def may_learn(self) -> bool:
@@ -147,7 +148,7 @@ class ActingLearner:
     def observe(self, obs: np.ndarray, action: int, next_obs: np.ndarray, terminated: bool,
                 true_reward: float) -> StepResult:
         """Store one transition (train mode) and take a gradient step when allowed."""
-        learned = self.learned_reward(obs, action)
+        learned = self.learned_reward(obs, action, next_obs)
         train_reward = learned if self.learned else float(true_reward)
         updated = False
         if self.training:

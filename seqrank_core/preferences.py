@@ -479,11 +479,11 @@ class PreferenceCollector:
         self.reward_model_version += 1
         return job.report
 
-    def reward_fn(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    def reward_fn(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray | None = None) -> np.ndarray:
         """Per-step rewards from the current model (zeros before the first training)."""
         if self.reward_model_version == 0:
             return np.zeros(np.asarray(actions).shape[0], dtype=np.float32)
-        return self.reward_model.step_rewards(obs, actions)
+        return self.reward_model.step_rewards(obs, actions, next_obs)
 
     # ------------------------------------------------------------------ status
     def labelled_pairs(self) -> list[tuple[int, int, float]]:

@@ -1,4 +1,4 @@
-"""Reward model: per-step reward from (state, one-hot action), trained on segment pairs.
+"""Reward model: per-step reward from a transition, trained on segment pairs.
 
 Architecture (SeqRank, Sec. 4): a trajectory encoder, a two-layer MLP over
 ``[obs, one_hot(action)]`` to 256 features, then a linear head to a per-step reward; a
@@ -12,6 +12,18 @@ std fitted on the real steps of the training segments at each :meth:`RewardModel
 (``normalize_inputs``; the push task's positions are ~0.1 m) and saved with the weights. An
 optional ensemble of ``k`` members (independent initialisation and
 batch order) is averaged at prediction time.
+
+Two input forms (``RewardModelConfig.inputs``):
+
+- ``state_action`` (the paper's): r_hat(s, a) from ``[obs, one_hot(a)]``.
+- ``potential``: a transition model whose segment return telescopes like the task's true reward:
+  ``r_hat(s, a, s') = Phi(s') - Phi(s) + b(s, a, s' - s)`` with a bounded potential
+  ``Phi = potential_bound * tanh(phi(s))`` and a small bounded per-step term
+  ``b = step_bound * tanh(g(s, a, s' - s))``. Along any closed loop of pushes the potential part
+  sums to exactly 0, so no loop earns more than ``step_bound`` per step: the alternating-push
+  farming of a state-action model is impossible. It needs each step's next state:
+  ``Segment.next_observation`` (the state after a segment's last step) and the DQN replay's
+  next observations.
 """
 
 from __future__ import annotations
@@ -25,7 +37,9 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["PairDataset", "RewardModel", "RewardModelConfig", "TrainReport"]
+__all__ = ["PairDataset", "REWARD_INPUTS", "RewardModel", "RewardModelConfig", "TrainReport"]
+
+REWARD_INPUTS = ("state_action", "potential")
 
 
 @dataclass(frozen=True)
@@ -46,8 +60,18 @@ class RewardModelConfig:
     """Stop early once the train pair accuracy reaches this (B-Pref uses 0.97); >1 disables."""
     weight_decay: float = 0.0
     """Adam weight decay."""
+    label_noise: float = 0.0
+    """eps: the probability that an answer is a random one (noise-robust Bradley-Terry,
+    ``P = (1 - eps) sigmoid(R_l - R_r) + eps / 2``); 0 is the plain loss, exactly."""
     normalize_inputs: bool = True
     """Standardise observations with statistics of the training segments (fitted in ``train``)."""
+    inputs: str = "state_action"
+    """``state_action``: r_hat(s, a), the paper's; ``potential``: r_hat(s, a, s') =
+    Phi(s') - Phi(s) + b(s, a, s' - s), telescoping and bounded (module docstring)."""
+    potential_bound: float = 10.0
+    """``potential``: |Phi| <= this (the true return of a whole episode spans about 30)."""
+    step_bound: float = 0.5
+    """``potential``: |b| <= this per step: what a step may earn beyond the potential change."""
 
     def __post_init__(self) -> None:
         if self.hidden < 1:
@@ -64,6 +88,14 @@ class RewardModelConfig:
             raise ValueError(f"target_accuracy must be > 0, got {self.target_accuracy}")
         if self.weight_decay < 0:
             raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay}")
+        if not 0.0 <= self.label_noise < 1.0:
+            raise ValueError(f"label_noise must be in [0, 1), got {self.label_noise}")
+        if self.inputs not in REWARD_INPUTS:
+            raise ValueError(f"inputs must be one of {REWARD_INPUTS}, got {self.inputs!r}")
+        for name in ("potential_bound", "step_bound"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
 
 
 class PairDataset(NamedTuple):
@@ -76,6 +108,9 @@ class PairDataset(NamedTuple):
     right: np.ndarray  #: int64[P]
     target: np.ndarray  #: float32[P], 1.0 left preferred, 0.5 tie, 0.0 right preferred
     mask: np.ndarray | None = None  #: float32[S, H]; 0 on absorbing padding (None: all real)
+    #: float32[S, H, obs_dim], the state after each step (NaN where unknown: a segment stored
+    #: without its ``next_observation``); None: not built. The ``potential`` form needs it.
+    next_observations: np.ndarray | None = None
 
     def subset(self, rows: np.ndarray) -> PairDataset:
         """The same segment table with only the pairs ``rows``."""
@@ -100,15 +135,34 @@ class PairDataset(NamedTuple):
             obs = np.stack([segments[i].observations for i in ids]).astype(np.float32)
             act = np.stack([segments[i].actions for i in ids]).astype(np.int64)
             mask = np.stack([segments[i].mask for i in ids]).astype(np.float32)
+            nxt = np.stack([segment_next_observations(segments[i]) for i in ids]).astype(np.float32)
         else:
             obs = np.zeros((0, length, obs_dim), np.float32)
             act = np.zeros((0, length), np.int64)
             mask = np.zeros((0, length), np.float32)
+            nxt = np.zeros((0, length, obs_dim), np.float32)
         return cls(obs, act,
                    np.array([row[a] for a, _, _ in pairs], dtype=np.int64),
                    np.array([row[b] for _, b, _ in pairs], dtype=np.int64),
                    np.array([t for _, _, t in pairs], dtype=np.float32),
-                   mask)
+                   mask, nxt)
+
+
+def segment_next_observations(segment: Any) -> np.ndarray:
+    """float32[H, obs_dim]: the state after each step of ``segment``: the next row of its
+    observations, and for the last step its ``next_observation`` (NaN when the segment has none;
+    absorbing padding repeats the terminal state, so a padded segment's last step is known)."""
+    obs = np.asarray(segment.observations, dtype=np.float32)
+    nxt = np.empty_like(obs)
+    nxt[:-1] = obs[1:]
+    last = getattr(segment, "next_observation", None)
+    if getattr(segment, "n_absorbing", 0):
+        nxt[-1] = obs[-1]  # absorbing state loops on itself
+    elif last is not None:
+        nxt[-1] = np.asarray(last, dtype=np.float32)
+    else:
+        nxt[-1] = np.nan
+    return nxt
 
 
 @dataclass(frozen=True)
@@ -123,7 +177,32 @@ class TrainReport:
     n_heldout: int  #: held-out pairs
 
 
+def bradley_terry_loss(logits: torch.Tensor, target: torch.Tensor, label_noise: float = 0.0) -> torch.Tensor:
+    """Mean Bradley-Terry cross-entropy of ``logits`` = R_l - R_r against soft ``target``.
+
+    With ``label_noise`` eps > 0 the answer model is ``P(left) = (1 - eps) sigmoid(x) + eps / 2``
+    (a random answer with probability eps), so one wrong answer can cost at most
+    ``-log(eps / 2)`` instead of growing without bound with the margin. eps = 0 is
+    ``binary_cross_entropy_with_logits`` itself.
+    """
+    if not label_noise:
+        return nn.functional.binary_cross_entropy_with_logits(logits, target)
+    keep, floor = math.log1p(-label_noise), math.log(label_noise / 2)
+    floor_t = torch.full_like(logits, floor)
+    log_p = torch.logaddexp(keep + nn.functional.logsigmoid(logits), floor_t)
+    log_q = torch.logaddexp(keep + nn.functional.logsigmoid(-logits), floor_t)
+    return -(target * log_p + (1 - target) * log_q).mean()
+
+
+def _mlp(n_in: int, hidden: int) -> nn.Sequential:
+    """The trajectory encoder (two layers of ``hidden``) with a linear head to one output."""
+    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                         nn.Linear(hidden, 1))
+
+
 class _Member(nn.Module):
+    """r_hat(s, a) from ``[obs, one_hot(a)]`` (the paper's)."""
+
     def __init__(self, obs_dim: int, n_actions: int, hidden: int) -> None:
         super().__init__()
         self.encoder = nn.Sequential(
@@ -134,8 +213,28 @@ class _Member(nn.Module):
         )
         self.head = nn.Linear(hidden, 1)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self.encoder(x)).squeeze(-1)
+    def forward(self, obs: torch.Tensor, one_hot: torch.Tensor, next_obs: torch.Tensor | None) -> torch.Tensor:
+        return self.head(self.encoder(torch.cat([obs, one_hot], dim=-1))).squeeze(-1)
+
+
+class _PotentialMember(nn.Module):
+    """r_hat(s, a, s') = Phi(s') - Phi(s) + b(s, a, s' - s), both terms bounded (module docstring)."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: int, potential_bound: float,
+                 step_bound: float) -> None:
+        super().__init__()
+        self.potential = _mlp(obs_dim, hidden)
+        self.step = _mlp(2 * obs_dim + n_actions, hidden)
+        self.potential_bound, self.step_bound = potential_bound, step_bound
+
+    def phi(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.potential_bound * torch.tanh(self.potential(obs).squeeze(-1))
+
+    def forward(self, obs: torch.Tensor, one_hot: torch.Tensor, next_obs: torch.Tensor | None) -> torch.Tensor:
+        if next_obs is None:
+            raise ValueError("the potential reward model needs each step's next observation")
+        b = self.step_bound * torch.tanh(self.step(torch.cat([obs, one_hot, next_obs - obs], dim=-1)).squeeze(-1))
+        return self.phi(next_obs) - self.phi(obs) + b
 
 
 class RewardModel:
@@ -154,13 +253,33 @@ class RewardModel:
         # Initialise from our own seed without touching torch's global generator.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(seed))
-            self.members = [
-                _Member(obs_dim, n_actions, self.config.hidden)
-                for _ in range(self.config.ensemble_size)
-            ]
+            self.members = [self._new_member() for _ in range(self.config.ensemble_size)]
+
+    def _new_member(self) -> nn.Module:
+        c = self.config
+        if c.inputs == "potential":
+            return _PotentialMember(self.obs_dim, self.n_actions, c.hidden, c.potential_bound, c.step_bound)
+        return _Member(self.obs_dim, self.n_actions, c.hidden)
+
+    @property
+    def needs_next_observations(self) -> bool:
+        """Whether predictions need each step's next observation (the ``potential`` form)."""
+        return self.config.inputs == "potential"
 
     # -------------------------------------------------------------- prediction
-    def _features(self, obs: np.ndarray | torch.Tensor, actions: np.ndarray | torch.Tensor) -> torch.Tensor:
+    def _features(self, obs: np.ndarray | torch.Tensor, actions: np.ndarray | torch.Tensor,
+                  next_obs: np.ndarray | None = None) -> tuple:
+        """(normalised obs, one-hot actions, normalised next obs or None) as tensors."""
+        if self.needs_next_observations:
+            if next_obs is None:
+                raise ValueError("this reward model (inputs='potential') needs the next observations")
+            nxt = np.asarray(next_obs, dtype=np.float32)
+            if nxt.shape != np.asarray(obs).shape:
+                raise ValueError(f"next observations {nxt.shape} and observations {np.asarray(obs).shape} disagree")
+            if not np.all(np.isfinite(nxt)):
+                raise ValueError("some next observations are unknown (segments stored without their "
+                                 "next_observation, e.g. by an older seqrank): the potential reward model "
+                                 "cannot use them; retrain with inputs='state_action' or recollect")
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32))
         act_t = torch.as_tensor(np.asarray(actions, dtype=np.int64))
         if obs_t.shape[-1] != self.obs_dim:
@@ -170,8 +289,12 @@ class RewardModel:
         if act_t.numel() and (int(act_t.min()) < 0 or int(act_t.max()) >= self.n_actions):
             raise ValueError(f"actions must lie in 0..{self.n_actions - 1}")
         one_hot = nn.functional.one_hot(act_t, self.n_actions).to(torch.float32)
-        obs_t = (obs_t - torch.from_numpy(self.obs_mean)) / torch.from_numpy(self.obs_std)
-        return torch.cat([obs_t, one_hot], dim=-1)
+        mean, std = torch.from_numpy(self.obs_mean), torch.from_numpy(self.obs_std)
+        obs_t = (obs_t - mean) / std
+        next_t = None
+        if self.needs_next_observations:
+            next_t = (torch.as_tensor(np.asarray(next_obs, dtype=np.float32)) - mean) / std
+        return obs_t, one_hot, next_t
 
     def fit_normalization(self, observations: np.ndarray, mask: np.ndarray | None = None) -> None:
         """Set the input mean/std from ``observations`` [..., obs_dim] (real steps only)."""
@@ -185,23 +308,26 @@ class RewardModel:
         std = obs.std(0)
         self.obs_std = np.maximum(std, 1e-3 * max(float(std.max()), 1e-6)).astype(np.float32)
 
-    def step_rewards(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """Predicted reward per step: ``obs`` float32[N, obs_dim], ``actions`` int64[N]
-        -> float32[N] (ensemble mean). This is the ``reward_fn`` for DQN relabelling."""
-        x = self._features(obs, actions)
+    def step_rewards(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray | None = None) -> np.ndarray:
+        """Predicted reward per step: ``obs`` float32[N, obs_dim], ``actions`` int64[N], ``next_obs``
+        float32[N, obs_dim] (needed by the ``potential`` form; ignored otherwise) -> float32[N]
+        (ensemble mean). This is the ``reward_fn`` for DQN relabelling."""
+        x = self._features(obs, actions, next_obs)
         with torch.no_grad():
-            r = torch.stack([m(x) for m in self.members]).mean(0)
+            r = torch.stack([m(*x) for m in self.members]).mean(0)
         return r.numpy().astype(np.float32)
 
     def segment_returns(
-        self, observations: np.ndarray, actions: np.ndarray, mask: np.ndarray | None = None
+        self, observations: np.ndarray, actions: np.ndarray, mask: np.ndarray | None = None,
+        next_observations: np.ndarray | None = None,
     ) -> np.ndarray:
         """Predicted return of each segment: float32[S, H, obs_dim], int64[S, H] -> float32[S];
-        ``mask`` float32[S, H] zeroes the absorbing steps."""
-        x = self._features(observations, actions)
+        ``mask`` float32[S, H] zeroes the absorbing steps; ``next_observations`` [S, H, obs_dim]
+        for the ``potential`` form."""
+        x = self._features(observations, actions, next_observations)
         m_t = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=np.float32))
         with torch.no_grad():
-            r = torch.stack([(m(x) if m_t is None else m(x) * m_t).sum(-1) for m in self.members]).mean(0)
+            r = torch.stack([(m(*x) if m_t is None else m(*x) * m_t).sum(-1) for m in self.members]).mean(0)
         return r.numpy().astype(np.float32)
 
     def pair_accuracy(self, data: PairDataset) -> float:
@@ -210,7 +336,7 @@ class RewardModel:
         strict = data.target != 0.5
         if not strict.any():
             return float("nan")
-        returns = self.segment_returns(data.observations, data.actions, data.mask)
+        returns = self.segment_returns(data.observations, data.actions, data.mask, data.next_observations)
         diff = returns[data.left[strict]] - returns[data.right[strict]]
         return float(np.mean((diff > 0) == (data.target[strict] > 0.5)))
 
@@ -233,8 +359,9 @@ class RewardModel:
             raise ValueError(f"epochs must be >= 1, got {max_epochs}")
         if cfg.normalize_inputs:
             self.fit_normalization(data.observations, data.mask)
-        x_all = self._features(data.observations, data.actions)  # [S, H, F]
-        mask_all = (torch.ones(x_all.shape[:-1]) if data.mask is None
+        obs_all, act_all, next_all = self._features(data.observations, data.actions,
+                                                    data.next_observations)  # [S, H, ...]
+        mask_all = (torch.ones(obs_all.shape[:-1]) if data.mask is None
                     else torch.as_tensor(np.asarray(data.mask, dtype=np.float32)))
         left = torch.as_tensor(data.left)
         right = torch.as_tensor(data.right)
@@ -256,10 +383,11 @@ class RewardModel:
                     seg, inverse = torch.unique(
                         torch.cat([left[rows], right[rows]]), return_inverse=True
                     )
-                    returns = (member(x_all[seg]) * mask_all[seg]).sum(-1)
+                    returns = (member(obs_all[seg], act_all[seg], None if next_all is None else next_all[seg])
+                               * mask_all[seg]).sum(-1)
                     k = rows.shape[0]
                     logits = returns[inverse[:k]] - returns[inverse[k:]]
-                    loss = nn.functional.binary_cross_entropy_with_logits(logits, target[rows])
+                    loss = bradley_terry_loss(logits, target[rows], cfg.label_noise)
                     opt.zero_grad()
                     loss.backward()
                     opt.step()
@@ -300,7 +428,7 @@ class RewardModel:
         state = torch.load(io.BytesIO(bytes(blob)), weights_only=True)
         if state.get("format") != 1:
             raise ValueError(f"unsupported reward model format {state.get('format')!r}")
-        model = cls(state["obs_dim"], state["n_actions"], RewardModelConfig(**state["config"]))
+        model = cls(state["obs_dim"], state["n_actions"], RewardModelConfig(**state["config"]))  # older blobs: state_action
         for member, sd in zip(model.members, state["members"]):
             member.load_state_dict(sd)
         if "obs_mean" in state:  # blobs written before input normalisation have none

@@ -45,7 +45,7 @@ from seqrank_core.dqn import DQNAgent, DQNConfig, read_dqn_state
 from seqrank_core.learner import REWARD_NORMALIZATIONS, REWARD_SOURCES, ActingLearner, LearnerConfig
 from seqrank_core.preference_service import PreferenceService
 from seqrank_core.preferences import CollectorConfig, PreferenceCollector
-from seqrank_core.reward_model import RewardModelConfig
+from seqrank_core.reward_model import RewardModelConfig, segment_next_observations
 from seqrank_core.segments import SegmentConfig
 from seqrank_core.teachers import TEACHERS, RecentReturns, TeacherConfig, make_teacher
 
@@ -388,9 +388,12 @@ def reward_accuracy(collector: PreferenceCollector, rng: np.random.Generator, n_
     if collector.reward_model_version == 0 or not collector.replay.can_sample():
         return math.nan
     segments = [collector.replay.sample(rng) for _ in range(2 * n_pairs)]
-    predicted = collector.reward_model.segment_returns(
+    model = collector.reward_model
+    nxt = (np.stack([segment_next_observations(s) for s in segments])
+           if model.needs_next_observations else None)
+    predicted = model.segment_returns(
         np.stack([s.observations for s in segments]), np.stack([s.actions for s in segments]),
-        np.stack([s.mask for s in segments]))
+        np.stack([s.mask for s in segments]), nxt)
     true = np.array([s.true_return() for s in segments])
     d_pred, d_true = predicted[0::2] - predicted[1::2], true[0::2] - true[1::2]
     strict = np.abs(d_true) > 1e-9

@@ -110,13 +110,13 @@ def test_replay_relabel_replaces_training_rewards_and_keeps_true_rewards() -> No
     for i in range(5):
         buf.add(np.array([i, 0.0]), action=i % 8, next_obs=np.array([i + 1, 0.0]), done=i == 4, true_reward=float(i))
     np.testing.assert_array_equal(buf.rewards[:5], np.arange(5))
-    buf.relabel(lambda obs, act: (obs[:, 0] * 100 + act).astype(np.float32), chunk_size=2)
+    buf.relabel(lambda obs, act, nxt: (obs[:, 0] * 100 + act).astype(np.float32), chunk_size=2)
     np.testing.assert_array_equal(buf.rewards[:5], np.arange(5) * 100 + np.arange(5))
     np.testing.assert_array_equal(buf.true_rewards[:5], np.arange(5))
     buf.use_true_rewards()
     np.testing.assert_array_equal(buf.rewards[:5], np.arange(5))
     with pytest.raises(ValueError, match="shape"):
-        buf.relabel(lambda obs, act: np.zeros(1, dtype=np.float32))
+        buf.relabel(lambda obs, act, nxt: np.zeros(1, dtype=np.float32))
 
 
 def test_replay_ring_wraps_and_state_round_trips_in_age_order() -> None:

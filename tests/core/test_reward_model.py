@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -117,3 +118,105 @@ def test_inputs_are_standardised_on_training_statistics_and_saved() -> None:
     raw = RewardModel(OBS_DIM, N_ACTIONS, RewardModelConfig(hidden=64, max_epochs=40, normalize_inputs=False), seed=0)
     raw.train(train, np.random.default_rng(5), epochs=1)
     np.testing.assert_array_equal(raw.obs_std, np.ones(OBS_DIM, np.float32))
+
+
+def _walks(rng: np.random.Generator, n_segments: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random walks of H steps (8 headings, 5 cm) of a point toward or away from the origin, as
+    [obs, next_obs]: the true reward is the decrease in distance, which telescopes."""
+    start = rng.uniform(-0.3, 0.3, size=(n_segments, 1, 2))
+    act = rng.integers(N_ACTIONS, size=(n_segments, H))
+    angle = act * (2 * np.pi / N_ACTIONS)
+    steps = 0.05 * np.stack([np.cos(angle), np.sin(angle)], -1)
+    pos = start + np.concatenate([np.zeros((n_segments, 1, 2)), np.cumsum(steps, 1)], 1)  # [S, H+1, 2]
+    obs = np.concatenate([pos, np.zeros(pos.shape[:-1] + (OBS_DIM - 2,))], -1).astype(np.float32)
+    return obs[:, :-1], act, obs[:, 1:]
+
+
+def test_potential_model_learns_a_telescoping_reward_and_no_loop_earns() -> None:
+    rng = np.random.default_rng(4)
+    obs, act, nxt = _walks(rng, 400)
+    true = np.linalg.norm(obs[:, 0, :2], axis=-1) - np.linalg.norm(nxt[:, -1, :2], axis=-1)
+    left = rng.integers(400, size=1500)
+    right = (left + 1 + rng.integers(399, size=1500)) % 400
+    data = PairDataset(obs, act, left, right, (true[left] > true[right]).astype(np.float32),
+                       next_observations=nxt)
+    cfg = RewardModelConfig(hidden=64, max_epochs=60, inputs="potential", step_bound=0.05)
+    model = RewardModel(OBS_DIM, N_ACTIONS, cfg, seed=0)
+    report = model.train(data.subset(np.arange(1200)), rng, heldout=data.subset(np.arange(1200, 1500)))
+    assert report.heldout_accuracy > 0.9, report
+    # A closed loop of the 8 headings (back to its start): the potential part cancels exactly, so
+    # the loop earns at most step_bound per step, whatever was learned.
+    start = np.zeros((1, 2))
+    loop_act = np.array([0, 2, 4, 6, 1, 3, 5, 7])
+    angle = loop_act * (2 * np.pi / N_ACTIONS)
+    pos = start + np.concatenate([np.zeros((1, 2)), np.cumsum(0.05 * np.stack([np.cos(angle), np.sin(angle)], -1), 0)])
+    assert np.allclose(pos[-1], pos[0], atol=1e-9)
+    loop = np.concatenate([pos, np.zeros((9, OBS_DIM - 2))], -1).astype(np.float32)
+    earned = float(model.step_rewards(loop[:-1], loop_act, loop[1:]).sum())
+    assert abs(earned) <= 8 * cfg.step_bound + 1e-4
+    one_push = float(np.abs(model.step_rewards(loop[:1], loop_act[:1], loop[1:2])).max())
+    assert abs(earned) < 8 * one_push or one_push < cfg.step_bound  # a loop earns no more than its steps' bound
+    clone = RewardModel.from_bytes(model.to_bytes())
+    assert clone.config.inputs == "potential"
+    np.testing.assert_array_equal(clone.step_rewards(loop[:-1], loop_act, loop[1:]),
+                                  model.step_rewards(loop[:-1], loop_act, loop[1:]))
+
+
+def test_potential_model_refuses_segments_without_next_observations() -> None:
+    rng = np.random.default_rng(5)
+    obs, act, nxt = _walks(rng, 4)
+    model = RewardModel(OBS_DIM, N_ACTIONS, RewardModelConfig(hidden=8, inputs="potential"))
+    with pytest.raises(ValueError, match="next observations"):
+        model.step_rewards(obs[0], act[0])
+    nxt[0, -1] = np.nan  # a segment stored without its next_observation
+    data = PairDataset(obs, act, np.array([0]), np.array([1]), np.array([1.0], np.float32), next_observations=nxt)
+    with pytest.raises(ValueError, match="next_observation"):
+        model.train(data, rng, epochs=1)
+    with pytest.raises(ValueError, match="inputs"):
+        RewardModelConfig(inputs="state")
+
+
+def test_label_noise_zero_is_the_plain_loss_and_eps_follows_its_formula() -> None:
+    from seqrank_core.reward_model import bradley_terry_loss
+
+    logits = torch.tensor([-30.0, -2.0, 0.0, 0.7, 5.0, 40.0])
+    target = torch.tensor([1.0, 0.0, 0.5, 1.0, 0.0, 0.5])
+    plain = torch.nn.functional.binary_cross_entropy_with_logits(logits, target)
+    assert torch.equal(bradley_terry_loss(logits, target), plain)
+    assert torch.equal(bradley_terry_loss(logits, target, 0.0), plain)
+    eps = 0.2
+    p = (1 - eps) * torch.sigmoid(logits.double()) + eps / 2
+    direct = -(target * torch.log(p) + (1 - target) * torch.log(1 - p)).mean()
+    assert float(bradley_terry_loss(logits, target, eps)) == pytest.approx(float(direct), rel=1e-5)
+    with pytest.raises(ValueError, match="label_noise"):
+        RewardModelConfig(label_noise=1.0)
+    with pytest.raises(ValueError, match="label_noise"):
+        RewardModelConfig(label_noise=-0.1)
+
+
+def test_label_noise_bounds_what_one_confidently_wrong_answer_costs() -> None:
+    from seqrank_core.reward_model import bradley_terry_loss
+
+    eps = 0.1
+    wrong = torch.tensor([-5.0, -20.0, -80.0], requires_grad=True)  # the model says right, label says left
+    loss = bradley_terry_loss(wrong, torch.ones(3), eps) * 3
+    loss.backward()
+    assert float(loss.detach()) / 3 < -math.log(eps / 2)  # at most -log(eps/2) per pair
+    assert abs(float(wrong.grad[2])) < 1e-20 < abs(float(wrong.grad[0]))  # influence vanishes
+    plain = torch.tensor([-80.0], requires_grad=True)
+    torch.nn.functional.binary_cross_entropy_with_logits(plain, torch.ones(1)).backward()
+    assert float(plain.grad[0]) == pytest.approx(-1.0)  # plain BCE: full pull, unbounded cost
+
+
+def test_label_noise_option_trains() -> None:
+    rng = np.random.default_rng(4)
+    data, _ = _linear_dataset(rng, 200, 600)
+    flipped = data.target.copy()
+    flip = rng.random(600) < 0.2
+    flipped[flip] = 1.0 - flipped[flip]
+    noisy = data._replace(target=flipped)
+    model = RewardModel(OBS_DIM, N_ACTIONS, RewardModelConfig(hidden=32, max_epochs=30, label_noise=0.2), seed=0)
+    report = model.train(noisy.subset(np.arange(500)), rng, heldout=data.subset(np.arange(500, 600)))
+    assert math.isfinite(report.loss) and report.heldout_accuracy > 0.8, report
+    clone = RewardModel.from_bytes(model.to_bytes())
+    assert clone.config.label_noise == 0.2

@@ -210,3 +210,26 @@ def test_evaluations_beside_training_equal_inline_ones(tmp_path: Path) -> None:
     assert [e["step"] for e in beside["evaluations"]] == [200, 400, 500]
     assert beside["evaluations"] == inline["evaluations"]
     assert beside["episodes"] == inline["episodes"]
+
+
+def test_a_run_with_the_potential_reward_model_relabels_with_next_states(tmp_path: Path) -> None:
+    """inputs='potential': segments carry next states, the replay is relabelled with
+    r_hat(s, a, s'), and a closed loop in the replay earns no more than the step bound."""
+    cfg = _config(tmp_path, reward_model=RewardModelConfig(hidden=32, max_epochs=50, inputs="potential",
+                                                            step_bound=0.1))
+    seen = {}
+    train(cfg, env_factory=PointPushEnv, progress=False,
+          on_step=lambda step, learner, service: seen.update(learner=learner))
+    learner = seen["learner"]
+    assert learner.reward_model_version == 5 and learner.reward_model.needs_next_observations
+    buf = learner.agent.buffer
+    n = len(buf)
+    raw = learner.reward_model.step_rewards(buf.observations[:n], buf.actions[:n], buf.next_observations[:n])
+    np.testing.assert_allclose(buf.rewards[:n], (raw - learner.reward_mean) / learner.reward_std, rtol=1e-5, atol=1e-5)
+    # There and back again: pushes k and k+4 cancel in position, and so do their potentials.
+    s0 = buf.observations[0]
+    there = s0.copy()
+    there[:2] += 0.05
+    there[4:6] -= 0.05
+    loop = learner.reward_model.step_rewards(np.stack([s0, there]), np.array([1, 5]), np.stack([there, s0]))
+    assert abs(float(loop.sum())) <= 2 * 0.1 + 1e-5

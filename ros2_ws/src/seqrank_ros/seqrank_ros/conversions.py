@@ -59,9 +59,18 @@ def segment_from_msg(msg: SegmentMsg) -> Segment:
         raise ValueError(f"segment {msg.segment_id}: non-finite values")
     if msg.n_absorbing > length:
         raise ValueError(f"segment {msg.segment_id}: n_absorbing {msg.n_absorbing} > length {length}")
+    next_obs = np.asarray(msg.next_observation, dtype=np.float32)
+    if next_obs.size not in (0, obs_dim) or not np.all(np.isfinite(next_obs)):
+        raise ValueError(f"segment {msg.segment_id}: next_observation has {next_obs.size} values "
+                         f"(0 or obs_dim = {obs_dim}, finite)")
+    joints = np.asarray(msg.joint_positions, dtype=np.float32)
+    if joints.size not in (0, length * 6):
+        raise ValueError(f"segment {msg.segment_id}: {joints.size} joint positions for length {length}")
     return Segment(segment_id=int(msg.segment_id), episode=int(msg.episode),
                    start_step=int(msg.start_step), observations=obs.reshape(length, obs_dim),
-                   actions=actions, true_rewards=rewards, n_absorbing=int(msg.n_absorbing))
+                   actions=actions, true_rewards=rewards, n_absorbing=int(msg.n_absorbing),
+                   next_observation=next_obs if next_obs.size else None,
+                   joint_positions=joints.reshape(length, 6) if joints.size and np.all(np.isfinite(joints)) else None)
 
 
 def joint_positions_by_name(msg) -> np.ndarray | None:
