@@ -27,6 +27,7 @@ Writes ``reward_learning.json`` into ``--results``. Printed figures, no asserts.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
@@ -91,7 +92,7 @@ def feed(collector: PreferenceCollector, data: dict[str, np.ndarray], episode: n
     step = 0
     for t in range(n):
         collector.add_transition(int(episode[t]), step, data["observations"][t], int(data["actions"][t]),
-                                 float(data["true_rewards"][t]))
+                                 float(data["true_rewards"][t]), next_obs=data["next_observations"][t])
         step += 1
         if t == n - 1 or episode[t + 1] != episode[t]:
             collector.end_episode(int(episode[t]), bool(data["dones"][t]), data["next_observations"][t])
@@ -99,10 +100,10 @@ def feed(collector: PreferenceCollector, data: dict[str, np.ndarray], episode: n
 
 
 def run_method(data: dict[str, np.ndarray], episode: np.ndarray, method: str, teacher_name: str, seed: int,
-               answers: int, per_session: int) -> dict[str, Any]:
+               answers: int, per_session: int, inputs: str = "state_action") -> dict[str, Any]:
     config = CollectorConfig(method=method, answers_per_update=per_session, reward_seed=seed,
                              segment=SegmentConfig(length=H, capacity_steps=len(data["actions"]), pad_terminal=True),
-                             reward=RewardModelConfig())
+                             reward=RewardModelConfig(inputs=inputs))
     collector = PreferenceCollector(data["observations"].shape[1], 8, config, rng=np.random.default_rng(seed))
     feed(collector, data, episode)
     teacher = make_teacher(teacher_name)
@@ -119,8 +120,8 @@ def run_method(data: dict[str, np.ndarray], episode: np.ndarray, method: str, te
     wrong = sum(1 for a, b, target in pairs if target != 0.5
                 and (collector.segment(a).true_return() > collector.segment(b).true_return()) != (target > 0.5)
                 and collector.segment(a).true_return() != collector.segment(b).true_return())
-    r_hat = collector.reward_fn(data["observations"], data["actions"].astype(np.int64))
-    return {"method": method, "teacher": teacher_name, "seed": seed, "answers": status.feedback_count,
+    r_hat = collector.reward_fn(data["observations"], data["actions"].astype(np.int64), data["next_observations"])
+    return {"method": method, "teacher": teacher_name, "inputs": inputs, "seed": seed, "answers": status.feedback_count,
             "pairs": status.pair_count, "wrong_pair_fraction": wrong / max(len(pairs), 1),
             "heldout_accuracy": status.heldout_accuracy,
             "reward_accuracy": reward_accuracy(collector, np.random.default_rng([seed, 2])),
@@ -170,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     parser.add_argument("--teachers", nargs="+", default=["oracle", "mistake"])
     parser.add_argument("--parts", nargs="+", default=["methods", "features"], choices=["methods", "features"])
+    parser.add_argument("--inputs", nargs="+", default=["state_action"], choices=["state_action", "potential"],
+                        help="reward-model input forms of part A (RewardModelConfig.inputs)")
     parser.add_argument("--results", type=Path, default=ROOT / "tests" / "benchmarks" / "results")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -183,17 +186,16 @@ def main(argv: list[str] | None = None) -> int:
                            "per_session": args.per_session, "methods": [], "features": []}
     if "methods" in args.parts:
         print(f"\nA. {args.answers} answers in sessions of {args.per_session}, over the same transitions")
-        print(f"{'teacher':<8} {'method':<11} {'pairs':>7} {'wrong pairs':>12} {'held-out acc.':>15} "
+        print(f"{'inputs':<13} {'teacher':<8} {'method':<11} {'pairs':>7} {'wrong pairs':>12} {'held-out acc.':>15} "
               f"{'reward acc.':>15} {'step corr.':>15}")
-        for teacher in args.teachers:
-            for method in args.methods:
-                rows = [run_method(data, episode, method, teacher, s, args.answers, args.per_session)
-                        for s in args.seeds]
-                out["methods"].extend(rows)
-                print(f"{teacher:<8} {method:<11} {np.mean([r['pairs'] for r in rows]):>7.0f} "
-                      f"{_mean_std(rows, 'wrong_pair_fraction'):>12} {_mean_std(rows, 'heldout_accuracy'):>15} "
-                      f"{_mean_std(rows, 'reward_accuracy'):>15} {_mean_std(rows, 'step_correlation'):>15}",
-                      flush=True)
+        for inputs, teacher, method in itertools.product(args.inputs, args.teachers, args.methods):
+            rows = [run_method(data, episode, method, teacher, s, args.answers, args.per_session, inputs)
+                    for s in args.seeds]
+            out["methods"].extend(rows)
+            print(f"{inputs:<13} {teacher:<8} {method:<11} {np.mean([r['pairs'] for r in rows]):>7.0f} "
+                  f"{_mean_std(rows, 'wrong_pair_fraction'):>12} {_mean_std(rows, 'heldout_accuracy'):>15} "
+                  f"{_mean_std(rows, 'reward_accuracy'):>15} {_mean_std(rows, 'step_correlation'):>15}",
+                  flush=True)
     if "features" in args.parts:
         print(f"\nB. {args.answers} pairwise answers over random windows: reward-model inputs")
         for features in ("s,a", "s,a,s'-s"):
@@ -202,8 +204,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{features:<10} reward acc. {_mean_std(rows, 'reward_accuracy')}   "
                   f"step corr. {_mean_std(rows, 'step_correlation')}", flush=True)
     args.results.mkdir(parents=True, exist_ok=True)
-    (args.results / "reward_learning.json").write_text(json.dumps(out, indent=1))
-    print(f"wrote {args.results / 'reward_learning.json'}")
+    name = "reward_learning.json" if args.inputs == ["state_action"] else f"reward_learning_{'_'.join(args.inputs)}.json"
+    (args.results / name).write_text(json.dumps(out, indent=1))
+    print(f"wrote {args.results / name}")
     return 0
 
 
