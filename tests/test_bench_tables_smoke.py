@@ -23,7 +23,7 @@ def test_bench_efficiency_table1_matches_the_exact_derivation(tmp_path: Path) ->
     payload = json.loads((tmp_path / "table1.json").read_text())
     assert (tmp_path / "table1.png").read_bytes()[:4] == b"\x89PNG"
     rows = {(r["method"], r["feedback"]): r for r in payload["rows"]}
-    assert set(rows) == {(m, n) for m in ("pairwise", "sequential", "root") for n in (10, 50)}
+    assert set(rows) == {(m, n) for m in ("pairwise", "sequential", "root", "insertion") for n in (10, 50)}
     for (method, n), r in rows.items():
         assert r["trials"] == 400
         if method == "pairwise":
@@ -32,7 +32,10 @@ def test_bench_efficiency_table1_matches_the_exact_derivation(tmp_path: Path) ->
             assert abs(r["efficiency"] - r["expected_efficiency"]) < 5 * r["stderr_efficiency"]
             assert 1.0 < r["efficiency"] < r["coin_model_efficiency"] < r["best_efficiency"]
     assert rows[("root", 50)]["efficiency"] > rows[("sequential", 50)]["efficiency"] > 1.0
-    assert "fair-coin formula" in out.stdout and "exact (ours)" in out.stdout
+    assert rows[("insertion", 50)]["efficiency"] > rows[("root", 50)]["efficiency"]
+    assert rows[("insertion", 10)]["paper_efficiency"] is None  # not in the paper
+    assert abs(rows[("root", 10)]["paper_efficiency"] - rows[("root", 10)]["expected_efficiency"]) < 1e-9
+    assert "paper" in out.stdout and "exact (ours)" in out.stdout
 
 
 def test_bench_table4_grid_runs_end_to_end_on_the_sim(tmp_path: Path) -> None:
