@@ -61,7 +61,6 @@ def ros_env() -> dict[str, str]:
     return dict(os.environ)
 
 
-
 # ---------------------------------------------------------------------------- no process left behind
 #: Seconds a process the test left running gets to finish exiting before it is killed.
 LEFTOVER_GRACE = 10.0
@@ -79,6 +78,44 @@ def _become_subreaper() -> bool:
 
 
 _SUBREAPER = _become_subreaper()
+_BEFORE_CALL = pytest.StashKey[dict]()  # descendants alive when the test body started
+_CALL_FAILED = pytest.StashKey[bool]()
+_WATCHDOG = pytest.StashKey[str]()  # what the watchdog killed, if it fired
+
+
+#: Seconds before pytest's faulthandler_timeout ends the run (os._exit: no teardown runs then)
+#: at which the hung test's processes are killed instead, which also unblocks a test waiting on one.
+TIMEOUT_MARGIN = 10.0
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """A watchdog per test, just ahead of faulthandler_timeout: a hung test's processes (and what
+    they started) are killed while teardown can still report it, not left orphaned by the exit."""
+    import threading
+
+    try:
+        timeout = float(item.config.getini("faulthandler_timeout") or 0)
+    except (ValueError, KeyError):
+        timeout = 0.0
+    before = processes.descendants()
+    watchdog = None
+    if timeout > TIMEOUT_MARGIN:
+        def kill_new() -> None:
+            born = {k: v for k, v in processes.descendants().items() if k not in before}
+            if born:
+                item.stash[_WATCHDOG] = (f"still running after {timeout - TIMEOUT_MARGIN:.0f} s (hung): its "
+                                         f"processes were killed:\n{processes.describe(born)}")
+                processes.kill_all(born)
+
+        watchdog = threading.Timer(timeout - TIMEOUT_MARGIN, kill_new)
+        watchdog.daemon = True
+        watchdog.start()
+    try:
+        return (yield)
+    finally:
+        if watchdog is not None:
+            watchdog.cancel()
 
 
 @pytest.hookimpl(wrapper=True)
@@ -96,6 +133,9 @@ def pytest_runtest_teardown(item, nextitem):
     try:
         return (yield)
     finally:
+        hung = item.stash.get(_WATCHDOG, None)
+        if hung is not None:
+            raise AssertionError(f"the test was {hung}")
         before = item.stash.get(_BEFORE_CALL, None)
         if before is not None:
             born = {k: v for k, v in processes.descendants().items() if k not in before}
@@ -113,10 +153,6 @@ def pytest_runtest_makereport(item, call):
     if report.when == "call" and report.failed:
         item.stash[_CALL_FAILED] = True
     return report
-
-
-_BEFORE_CALL = pytest.StashKey[dict]()
-_CALL_FAILED = pytest.StashKey[bool]()
 
 
 def pytest_sessionfinish(session, exitstatus):
