@@ -598,3 +598,73 @@ def test_player_services_pause_step_resume_and_clock(tmp_path: Path, ros_env) ->
     assert got == pytest.approx([0.001 * i for i in range(20)])
     assert clock and all(T0 <= c <= T0 + 20 * 10_000_000 for c in clock), "/clock follows bag time"
     assert clock == sorted(clock)
+
+
+#: A reliable reader of the demo bag's topics in its own process: resumes the paused player once
+#: every topic has matched, says "first" at its first message (then the test stops it: SIGSTOP).
+_STALLING_READER = """
+import sys, rclpy
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, String
+from std_srvs.srv import Trigger
+from seqrank_ros.node_utils import LATCHED
+rclpy.init()
+node = Node('bag_test_stalling_reader')
+got = []
+def on_msg(_m):
+    if not got:
+        print('first', flush=True)
+    got.append(1)
+subs = [node.create_subscription(JointState, '/joint_states', on_msg, 1000),
+        node.create_subscription(String, '/chatter', on_msg, 1000),
+        node.create_subscription(Bool, '/latched', on_msg, LATCHED)]
+while not all(s.get_publisher_count() for s in subs):
+    rclpy.spin_once(node, timeout_sec=0.05)
+client = node.create_client(Trigger, '/rosbag2_player/resume')
+client.wait_for_service()
+future = client.call_async(Trigger.Request())
+rclpy.spin_until_future_complete(node, future)
+rclpy.spin(node)
+"""
+
+
+def test_player_stops_cleanly_on_sigint_while_a_stalled_reader_holds_its_acks(tmp_path: Path, ros_env) -> None:
+    """Ctrl-C while the player waits, after its last message, for a reader that stopped
+    acknowledging: the playback thread ends before the node is destroyed, so the player exits 0
+    with nothing failing in that thread. (It used to wait 2 s per topic holding the GIL, give up
+    joining that thread after 2 s, and destroy the node under it: 'playback failed: ...'.)"""
+    import os
+    import signal
+    import threading
+
+    bag = tmp_path / "stalled"
+    _write_demo_bag(bag, n=100, period_ns=10_000_000)
+    reader = _ros_python(ros_env, "-c", _STALLING_READER)
+    player = _ros_python(ros_env, "-m", "seqrank_cli.main", "bag", "play", str(bag), "--start-paused", "--delay", "0")
+    lines: list[str] = []
+    finished = threading.Event()
+
+    def collect() -> None:
+        for line in player.stdout:
+            lines.append(line)
+            if "playback finished" in line:
+                finished.set()
+
+    collector = threading.Thread(target=collect, daemon=True)
+    collector.start()
+    try:
+        assert reader.stdout.readline().strip() == "first", "the reader got no message"
+        os.kill(reader.pid, signal.SIGSTOP)  # matched, and from now on acknowledging nothing
+        assert finished.wait(60), "the player never finished:\n" + "".join(lines)
+        player.send_signal(signal.SIGINT)
+        player.wait(timeout=60)
+        collector.join(timeout=10)
+    finally:
+        os.kill(reader.pid, signal.SIGCONT)
+        _stop(reader)
+        _stop(player)
+    out = "".join(lines)
+    assert player.returncode == 0, out[-3000:]
+    for bad in ("playback failed", "Traceback", "did not stop"):
+        assert bad not in out, out[-3000:]
