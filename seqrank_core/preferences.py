@@ -64,6 +64,15 @@ class CollectorConfig:
     """Re-initialise the reward model before each training (else continue from the last)."""
     holdout_fraction: float = 0.1
     """Fraction of the labelled pairs held out to report held-out pair accuracy."""
+    holdout_by: str = "pair"
+    """How the held-out data is drawn: ``pair`` (a random ``holdout_fraction`` of all labelled
+    pairs: they share segments with training pairs, which flatters a method whose closure
+    restates its answers) or ``session`` (every pair of a random ``holdout_fraction`` of the
+    finished sessions, none of whose segments is trained on; needs a fresh ranking per session)."""
+    stop_on: str = "pairs"
+    """What the early stop (``RewardModelConfig.target_accuracy``) measures: ``pairs`` (all
+    training pairs, the closure included) or ``answers`` (the teacher's direct answers only, so
+    a method with many implied pairs does not stop earlier or later for that reason)."""
     reward_seed: int = 0
     """Seed of the reward model's initial weights."""
     feedback_start: int = 0
@@ -90,6 +99,12 @@ class CollectorConfig:
             raise ValueError(f"answers_per_update must be >= 1, got {self.answers_per_update}")
         if not 0.0 <= self.holdout_fraction < 1.0:
             raise ValueError(f"holdout_fraction must be in [0, 1), got {self.holdout_fraction}")
+        if self.holdout_by not in ("pair", "session"):
+            raise ValueError(f"holdout_by must be 'pair' or 'session', got {self.holdout_by!r}")
+        if self.holdout_by == "session" and self.carry_ranking:
+            raise ValueError("holdout_by='session' needs a fresh ranking per session (carry_ranking=False)")
+        if self.stop_on not in ("pairs", "answers"):
+            raise ValueError(f"stop_on must be 'pairs' or 'answers', got {self.stop_on!r}")
         for name in ("feedback_start", "session_interval", "feedback_budget"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -181,10 +196,12 @@ class RewardTraining:
     seed: int
     feedback_count: int  #: answers the training data comes from
     report: TrainReport | None = None
+    stop_data: PairDataset | None = None  #: what the early stop measures (None: ``train``)
 
     def run(self) -> TrainReport:
         """Fit the model (touches nothing but this job)."""
-        self.report = self.model.train(self.train, np.random.default_rng(self.seed), self.heldout)
+        self.report = self.model.train(self.train, np.random.default_rng(self.seed), self.heldout,
+                                       stop_data=self.stop_data)
         return self.report
 
 
@@ -461,14 +478,50 @@ class PreferenceCollector:
         data = self.pair_dataset()
         if data.n_pairs == 0:
             raise ValueError("no labelled pairs yet")
-        order = self.rng.permutation(data.n_pairs)
-        n_hold = int(round(self.config.holdout_fraction * data.n_pairs))
-        n_hold = min(n_hold, data.n_pairs - 1)
         model = (self._new_reward_model() if self.config.reinit_reward_model
                  else RewardModel.from_bytes(self.reward_model.to_bytes()))
-        held = data.subset(order[:n_hold]) if n_hold else None
+        if self.config.holdout_by == "session":
+            train_rows, held_rows = self._session_split(data)
+        else:
+            order = self.rng.permutation(data.n_pairs)
+            n_hold = int(round(self.config.holdout_fraction * data.n_pairs))
+            n_hold = min(n_hold, data.n_pairs - 1)
+            train_rows, held_rows = order[n_hold:], order[:n_hold]
+        held = data.subset(held_rows) if len(held_rows) else None
+        stop = self._direct_answers(data, train_rows) if self.config.stop_on == "answers" else None
         seed = int(self.rng.integers(2**63 - 1))
-        return RewardTraining(model, data.subset(order[n_hold:]), held, seed, self.feedback_count)
+        return RewardTraining(model, data.subset(train_rows), held, seed, self.feedback_count, stop_data=stop)
+
+    def _pair_keys(self, data: PairDataset) -> list[tuple[int, int]]:
+        """(left segment id, right segment id) of every pair of ``data`` (its table is sorted ids)."""
+        ids = sorted({i for a, b, _ in self.labelled_pairs() for i in (a, b)})
+        return [(ids[int(a)], ids[int(b)]) for a, b in zip(data.left, data.right)]
+
+    def _session_split(self, data: PairDataset) -> tuple[np.ndarray, np.ndarray]:
+        """Rows of the training and held-out pairs when whole sessions are held out."""
+        session_of = {}
+        for record in self._answers:
+            for sid in (record.defender_id, record.challenger_id):
+                session_of.setdefault(sid, record.session)
+        keys = self._pair_keys(data)
+        pair_session = np.array([session_of.get(a, -1) for a, _ in keys])
+        sessions = np.unique(pair_session[pair_session >= 0])
+        n_hold = int(round(self.config.holdout_fraction * len(sessions)))
+        if len(sessions) >= 2:
+            n_hold = min(max(n_hold, 1), len(sessions) - 1)
+        else:
+            n_hold = 0
+        held_sessions = self.rng.choice(sessions, size=n_hold, replace=False) if n_hold else np.array([], int)
+        held = np.isin(pair_session, held_sessions)
+        return np.flatnonzero(~held), np.flatnonzero(held)
+
+    def _direct_answers(self, data: PairDataset, train_rows: np.ndarray) -> PairDataset | None:
+        """The training pairs that are a teacher's own answers (not implied by the closure)."""
+        direct = {(r.defender_id, r.challenger_id) for r in self._answers if r.label != Label.SKIP}
+        direct |= {(b, a) for a, b in direct}
+        keys = self._pair_keys(data)
+        rows = np.array([i for i in train_rows if keys[int(i)] in direct], dtype=np.int64)
+        return data.subset(rows) if len(rows) else None
 
     def finish_training(self, job: RewardTraining) -> TrainReport:
         """Install a finished :class:`RewardTraining` as the current model (version + 1)."""

@@ -347,9 +347,11 @@ class RewardModel:
         rng: np.random.Generator,
         heldout: PairDataset | None = None,
         epochs: int | None = None,
+        stop_data: PairDataset | None = None,
     ) -> TrainReport:
         """Fit on ``data`` for ``epochs`` (default ``config.max_epochs``) passes, stopping
-        early once the train accuracy reaches ``config.target_accuracy``."""
+        early once the accuracy on ``stop_data`` (default: ``data`` itself) reaches
+        ``config.target_accuracy``."""
         cfg = self.config
         n = data.n_pairs
         if n == 0:
@@ -393,7 +395,7 @@ class RewardModel:
                     opt.step()
                     total += float(loss.detach()) * k
             loss_value = total / (n * len(self.members))
-            if self.pair_accuracy(data) >= cfg.target_accuracy:
+            if self.pair_accuracy(data if stop_data is None else stop_data) >= cfg.target_accuracy:
                 break
         return TrainReport(
             epochs=epoch,

@@ -113,6 +113,10 @@ class TrainConfig:
     """Keep the ranking tree across sessions (default: a fresh tree per session, as the paper)."""
     holdout_fraction: float = 0.1
     """Fraction of labelled pairs held out to report the reward model's held-out accuracy."""
+    holdout_by: str = "pair"
+    """``pair`` or ``session`` (whole sessions held out; ``CollectorConfig.holdout_by``)."""
+    stop_on: str = "pairs"
+    """Early stop on all training ``pairs`` or the direct ``answers`` (``CollectorConfig.stop_on``)."""
     min_reward_answers: int = 0
     """The DQN learns only from a reward model trained on at least this many answers (0: from
     the first model; ``seqrank_core.learner.LearnerConfig.min_reward_answers``)."""
@@ -201,6 +205,8 @@ class TrainConfig:
             feedback_budget=self.feedback_budget,
             carry_ranking=self.carry_ranking,
             holdout_fraction=self.holdout_fraction,
+            holdout_by=self.holdout_by,
+            stop_on=self.stop_on,
             reward_seed=self.seed,
             segment=SegmentConfig(length=self.segment_length, sampling=self.segment_sampling,
                                   capacity_steps=max(self.steps, self.segment_length),

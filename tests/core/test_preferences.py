@@ -237,3 +237,40 @@ def test_feedback_schedule_start_interval_and_budget() -> None:
     feed(20)
     assert col.get_query() is None and "budget of 4 answers" in col.query_unavailable_reason()
     assert col.feedback_count == 4
+
+
+def _answer_all(c: PreferenceCollector, answers: int) -> None:
+    teacher, rng = make_teacher("oracle"), np.random.default_rng(7)
+    for _ in range(answers):
+        assert c.answer_with(teacher, rng).accepted
+
+
+@pytest.mark.parametrize("method", ["root", "pairwise"])
+def test_session_holdout_shares_no_segment_with_training(method: str) -> None:
+    c = _collector(method, n=5, train_reward_model=False, holdout_by="session", holdout_fraction=0.3)
+    _answer_all(c, 30)  # 6 sessions
+    job = c.start_training()
+    ids = sorted({i for a, b, _ in c.labelled_pairs() for i in (a, b)})
+
+    def segments(d):
+        return {ids[int(i)] for i in np.concatenate([d.left, d.right])}
+
+    assert job.heldout is not None and job.heldout.n_pairs > 0
+    assert not segments(job.heldout) & segments(job.train)
+    assert job.train.n_pairs + job.heldout.n_pairs == c.pair_count
+
+
+def test_early_stop_can_measure_direct_answers_only() -> None:
+    c = _collector("root", n=10, train_reward_model=False, stop_on="answers", holdout_fraction=0.0)
+    _answer_all(c, 20)
+    job = c.start_training()
+    direct = {(r.defender_id, r.challenger_id) for r in c.answers if r.label != 4}
+    direct |= {(b, a) for a, b in direct}
+    ids = sorted({i for a, b, _ in c.labelled_pairs() for i in (a, b)})
+    got = {(ids[int(a)], ids[int(b)]) for a, b in zip(job.stop_data.left, job.stop_data.right)}
+    assert got and got <= direct
+    assert job.stop_data.n_pairs < job.train.n_pairs  # root's closure adds implied pairs
+    with pytest.raises(ValueError, match="stop_on"):
+        CollectorConfig(stop_on="closure")
+    with pytest.raises(ValueError, match="carry_ranking"):
+        CollectorConfig(holdout_by="session", carry_ranking=True)
