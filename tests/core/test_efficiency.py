@@ -63,6 +63,13 @@ def test_cli_json_last_line() -> None:
 # ------------------------------------------------------------------ insertion
 
 
+@pytest.mark.parametrize("method", ["sequential", "root"])
+def test_sequential_and_root_exact_expectations_equal_every_order_enumerated(method: str) -> None:
+    for n in range(1, 7):
+        pairs = [run_trial(method, list(p), n) for p in itertools.permutations(range(n + 1))]
+        assert sum(pairs) / len(pairs) == pytest.approx(expected_pairs(method, n), rel=1e-12)
+
+
 @pytest.mark.parametrize("n", range(1, 7))
 def test_insertion_exact_expectation_equals_every_order_enumerated(n: int) -> None:
     """All (N+1)! orders through the comparison code: mean, max and min are the derivation's."""
