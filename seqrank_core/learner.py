@@ -81,9 +81,10 @@ class LearnerConfig:
 class StepResult(NamedTuple):
     """What :meth:`ActingLearner.observe` did with one transition."""
 
-    learned_reward: float  #: normalised r_hat(s, a) (0 before the first reward model)
+    learned_reward: float  #: normalised r_hat(s, a, s') (0 before the first reward model)
     train_reward: float  #: the reward stored for the DQN
     updated: bool  #: whether a gradient step was taken
+    update_due: bool = False  #: a gradient step is due and was deferred (``observe(defer_update=True)``)
 
 
 class ActingLearner:
@@ -146,8 +147,10 @@ class ActingLearner:
                                           and self.reward_model_answers >= self.config.min_reward_answers)))
 
     def observe(self, obs: np.ndarray, action: int, next_obs: np.ndarray, terminated: bool,
-                true_reward: float) -> StepResult:
-        """Store one transition (train mode) and take a gradient step when allowed."""
+                true_reward: float, defer_update: bool = False) -> StepResult:
+        """Store one transition (train mode) and take a gradient step when allowed; with
+        ``defer_update`` the due step is left to a later :meth:`learn` call (``seqrank train``
+        takes it while the env worker runs the next push)."""
         learned = self.learned_reward(obs, action, next_obs)
         train_reward = learned if self.learned else float(true_reward)
         updated = False
@@ -156,8 +159,14 @@ class ActingLearner:
                                   true_reward=float(true_reward), reward=train_reward)
         self.steps += 1
         if self.may_learn():
+            if defer_update:
+                return StepResult(learned, train_reward, False, True)
             updated = self.agent.update() is not None
         return StepResult(learned, train_reward, updated)
+
+    def learn(self) -> bool:
+        """One DQN gradient step (a deferred one, see :meth:`observe`); whether it ran."""
+        return self.agent.update() is not None
 
     def set_reward_model(self, model: RewardModel, version: int, answers: int = 0) -> dict[str, float]:
         """Install reward model ``version`` (trained on ``answers`` answers) and relabel the whole

@@ -144,6 +144,11 @@ class TrainConfig:
     eval_workers: int = 1
     """Processes that run the greedy evaluations beside training (1: on a second core; 0: inline,
     between steps). Either way an evaluation sees the policy as it was at its step."""
+    env_worker: bool = True
+    """Run the training env in a worker process and take each DQN step while the next push runs
+    (the two cores overlap). The DQN step of transition t then follows the action of step t+1: a
+    policy one gradient step older than in process (``False``: strictly sequential, as the
+    policy node acts)."""
     dqn: DQNConfig = field(default_factory=DQNConfig)
     """DQN hyper-parameters (CLI: ``--dqn-*``)."""
     reward_model: RewardModelConfig = field(default_factory=RewardModelConfig)
@@ -303,6 +308,129 @@ def _evaluation_worker(read_fd: int, write_fd: int) -> None:
             env.close()
 
 
+def _env_worker(read_fd: int, write_fd: int) -> None:
+    """The env process of :class:`_EnvProxy`: runs ``reset``/``step`` commands read from
+    ``read_fd`` and writes their pickled results to ``write_fd``."""
+    import pickle
+
+    torch.set_num_threads(1)
+    with os.fdopen(read_fd, "rb") as commands, os.fdopen(write_fd, "wb") as results:
+        env_factory, profile, seed = pickle.load(commands)
+        env = env_factory(profile=profile, seed=seed)
+        try:
+            pickle.dump((env.observation_space, env.action_space), results)
+            results.flush()
+            while True:
+                try:
+                    command = pickle.load(commands)
+                except EOFError:
+                    return
+                if command is None:
+                    return
+                name, arg = command
+                try:
+                    reply = (env.reset(**arg) if name == "reset" else env.step(arg)), None
+                except Exception as exc:  # noqa: BLE001 -- re-raised in the trainer
+                    reply = None, exc
+                pickle.dump(reply, results)
+                results.flush()
+        finally:
+            env.close()
+
+
+def _spawn_worker(target: str, first: Any) -> tuple[Any, Any, Any]:
+    """A plain child process running ``seqrank_core.training.<target>(read_fd, write_fd)`` over
+    two pipes (no multiprocessing helper process outlives the run); ``first`` is sent at once.
+    Returns (process, command file, result file)."""
+    import pickle
+    import subprocess
+    import sys
+
+    job_r, job_w = os.pipe()
+    res_r, res_w = os.pipe()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    code = f"from seqrank_core.training import {target}; {target}({job_r}, {res_w})"
+    try:
+        proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(job_r, res_w), env=env,
+                                stdin=subprocess.DEVNULL)
+    finally:
+        os.close(job_r)
+        os.close(res_w)
+    commands, results = os.fdopen(job_w, "wb"), os.fdopen(res_r, "rb")
+    pickle.dump(first, commands)
+    commands.flush()
+    return proc, commands, results
+
+
+def _stop_worker(proc: Any, commands: Any, results: Any) -> None:
+    import pickle
+
+    if not commands.closed:
+        try:
+            pickle.dump(None, commands)
+            commands.close()
+        except (BrokenPipeError, OSError, ValueError):
+            pass
+    try:
+        proc.wait(10.0)
+    except Exception:  # noqa: BLE001 -- TimeoutExpired: it must not outlive the run
+        proc.kill()
+        proc.wait()
+    results.close()
+
+
+class _EnvProxy:
+    """The training env in a worker process (``env_worker``, the second core): ``step_async``
+    sends a push and returns at once, so the trainer takes the previous transition's DQN step
+    while the physics runs; ``step_wait`` collects it. Same seeds, same pushes as in process."""
+
+    def __init__(self, env_factory: EnvFactory, profile: str, seed: int) -> None:
+        import pickle
+
+        self._proc, self._commands, self._results = _spawn_worker("_env_worker", (env_factory, profile, seed))
+        try:
+            self.observation_space, self.action_space = pickle.load(self._results)
+        except EOFError as exc:
+            self.close()
+            raise RuntimeError(f"the env worker died at start (exit code {self._proc.poll()})") from exc
+
+    def _send(self, name: str, arg: Any) -> None:
+        import pickle
+
+        pickle.dump((name, arg), self._commands)
+        self._commands.flush()
+
+    def _receive(self) -> Any:
+        import pickle
+
+        try:
+            reply, error = pickle.load(self._results)
+        except EOFError as exc:
+            raise RuntimeError(f"the env worker died (exit code {self._proc.poll()})") from exc
+        if error is not None:
+            raise error
+        return reply
+
+    def reset(self, **kwargs: Any) -> Any:
+        self._send("reset", kwargs)
+        return self._receive()
+
+    def step_async(self, action: int) -> None:
+        self._send("step", int(action))
+
+    def step_wait(self) -> Any:
+        return self._receive()
+
+    def step(self, action: int) -> Any:
+        self.step_async(action)
+        return self.step_wait()
+
+    def close(self) -> None:
+        if self._proc is not None:
+            _stop_worker(self._proc, self._commands, self._results)
+            self._proc = None
+
+
 class _Evaluations:
     """Greedy evaluations of snapshots of the policy, beside training in a worker process
     (``workers=1``, the second core) or inline (``workers=0``). Each evaluation sees the Q-network
@@ -311,29 +439,13 @@ class _Evaluations:
     (no multiprocessing helper processes that would outlive the run)."""
 
     def __init__(self, workers: int, env_factory: EnvFactory, profile: str, seed: int) -> None:
-        import pickle
-        import subprocess
-        import sys
-
         self.results: list[dict[str, Any]] = []
         self._pending = 0
         self._proc = self._jobs = self._replies = self._env = None
         if not workers:
             self._env = env_factory(profile=profile, seed=seed)
             return
-        job_r, job_w = os.pipe()
-        res_r, res_w = os.pipe()
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
-        code = f"from seqrank_core.training import _evaluation_worker; _evaluation_worker({job_r}, {res_w})"
-        try:
-            self._proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(job_r, res_w), env=env,
-                                          stdin=subprocess.DEVNULL)
-        finally:
-            os.close(job_r)
-            os.close(res_w)
-        self._jobs, self._replies = os.fdopen(job_w, "wb"), os.fdopen(res_r, "rb")
-        pickle.dump((env_factory, profile, seed), self._jobs)
-        self._jobs.flush()
+        self._proc, self._jobs, self._replies = _spawn_worker("_evaluation_worker", (env_factory, profile, seed))
 
     def submit(self, step: int, agent: DQNAgent, episodes: int, base_seed: int) -> None:
         import pickle
@@ -365,23 +477,11 @@ class _Evaluations:
         return self.results
 
     def close(self) -> None:
-        import pickle
-
         if self._env is not None:
             self._env.close()
             self._env = None
-        if self._proc is not None and not self._jobs.closed:
-            try:
-                pickle.dump(None, self._jobs)
-                self._jobs.close()
-            except (BrokenPipeError, OSError, ValueError):
-                pass
-            try:
-                self._proc.wait(10.0)
-            except Exception:  # noqa: BLE001 -- TimeoutExpired: it must not outlive the run
-                self._proc.kill()
-                self._proc.wait()
-            self._replies.close()
+        if self._proc is not None:
+            _stop_worker(self._proc, self._jobs, self._replies)
             self._proc = None
 
 
@@ -518,7 +618,9 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
     seeds = np.random.SeedSequence(config.seed).spawn(3)
     agent_rng, collector_rng, teacher_rng = (np.random.default_rng(s) for s in seeds)
 
-    env = env_factory(profile=config.profile, seed=config.seed)
+    env = (_EnvProxy(env_factory, config.profile, config.seed) if config.env_worker
+           else env_factory(profile=config.profile, seed=config.seed))
+    overlap = config.env_worker
     evaluations = _Evaluations(min(config.eval_workers, 1), env_factory, config.profile, config.seed + 1)
     try:
         eval_seed = eval_base_seed(config.seed)
@@ -554,6 +656,7 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
         episode, ep_step, ep_return = 0, 0, 0.0
         start = time.perf_counter()
         obs, _ = env.reset(seed=config.seed)
+        update_due = False
         bar = tqdm(total=config.steps, disable=not progress, dynamic_ncols=True, mininterval=0.5,
                    desc=f"train {config.reward}/{config.method}")
 
@@ -561,10 +664,18 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
             # 1. act, push, store, learn (the learner's own rule for when the DQN may learn).
             t0 = time.perf_counter()
             action = learner.act(obs)
-            next_obs, _, terminated, truncated, info = env.step(action)
+            if overlap:
+                env.step_async(action)
+                if update_due:  # the previous transition's gradient step, beside the push
+                    learner.learn()
+                    update_due = False
+                next_obs, _, terminated, truncated, info = env.step_wait()
+            else:
+                next_obs, _, terminated, truncated, info = env.step(action)
             t1 = time.perf_counter()
             true_reward = float(info["true_reward"])
-            learner.observe(obs, action, next_obs, terminated, true_reward)
+            update_due = learner.observe(obs, action, next_obs, terminated, true_reward,
+                                         defer_update=overlap).update_due
             t2 = time.perf_counter()
             ep_step, ep_return = ep_step + 1, ep_return + true_reward
             # 2. the step reaches the preference service, as /policy/transition does.
@@ -620,6 +731,8 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
             timing["eval_s"] += t5 - t4
             bar.update(1)
         bar.close()
+        if update_due:  # the last transition's deferred gradient step
+            learner.learn()
 
         t0 = time.perf_counter()
         evaluations.submit(config.steps, agent, config.final_eval_episodes, eval_seed)

@@ -6,6 +6,7 @@ In-process runs use the toy :class:`PointPushEnv` (no MuJoCo); the CLI test runs
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -37,7 +38,7 @@ def _config(tmp_path: Path, **changes: Any) -> TrainConfig:
         steps=600, out_dir=str(tmp_path / "run"), feedback_start=100, feedback_interval=100,
         answers_per_session=5, feedback_budget=25, eval_interval=300, eval_episodes=5,
         final_eval_episodes=10, checkpoint_interval=300, success_window=10, dqn=_SMALL_DQN,
-        reward_model=RewardModelConfig(hidden=32, max_epochs=50), eval_workers=0,
+        reward_model=RewardModelConfig(hidden=32, max_epochs=50), eval_workers=0, env_worker=False,
     )
     base.update(changes)
     return TrainConfig(**base)
@@ -233,3 +234,16 @@ def test_a_run_with_the_potential_reward_model_relabels_with_next_states(tmp_pat
     there[4:6] -= 0.05
     loop = learner.reward_model.step_rewards(np.stack([s0, there]), np.array([1, 5]), np.stack([there, s0]))
     assert abs(float(loop.sum())) <= 2 * 0.1 + 1e-5
+
+
+def test_the_env_worker_runs_the_same_pushes(tmp_path: Path) -> None:
+    """With no gradient step in the run the overlap changes nothing: the env in its worker
+    process makes exactly the episodes of the env in process (same seeds, same actions)."""
+    common = dict(reward="true", steps=300, eval_interval=0, dqn=dataclasses.replace(_SMALL_DQN, learning_starts=10_000))
+    inline = train(_config(tmp_path / "a", env_worker=False, **common), env_factory=PointPushEnv, progress=False)
+    worker = train(_config(tmp_path / "b", env_worker=True, **common), env_factory=PointPushEnv, progress=False)
+    assert worker["episodes"] == inline["episodes"] and len(inline["episodes"]["step"]) > 3
+    # With gradient steps it still learns (one step of policy lag).
+    learning = train(_config(tmp_path / "c", env_worker=True, reward="true", steps=900), env_factory=PointPushEnv,
+                     progress=False)
+    assert learning["summary"]["final_success_rate"] >= 0.5
