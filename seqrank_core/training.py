@@ -147,7 +147,7 @@ class TrainConfig:
     env_worker: bool = True
     """Run the training env in a worker process and take each DQN step while the next push runs
     (the two cores overlap). The DQN step of transition t then follows the action of step t+1: a
-    policy one gradient step older than in process (``False``: strictly sequential, as the
+    policy one gradient step older than in process (``--env-worker false``: strictly sequential, as the
     policy node acts)."""
     dqn: DQNConfig = field(default_factory=DQNConfig)
     """DQN hyper-parameters (CLI: ``--dqn-*``)."""
