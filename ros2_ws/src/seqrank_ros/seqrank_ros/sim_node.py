@@ -9,6 +9,7 @@ Physics runs in its own thread; ROS callbacks take the same lock.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -186,7 +187,7 @@ class SimNode(Node):
             if rtf > 0.0:
                 ahead = (now - sim0) / rtf - (time.monotonic() - wall0)
                 if ahead > 0:
-                    time.sleep(ahead)
+                    self._stop_event.wait(ahead)  # a sleep that close() cuts short
                 elif ahead < -0.5:  # fell behind (slow machine): don't try to catch up forever
                     wall0, sim0 = time.monotonic(), now
             else:
@@ -355,8 +356,14 @@ class SimNode(Node):
             "trajectories_executed": self._executed, "trajectories_refused": self._refused})
 
     def close(self) -> None:
+        """Stop the physics thread before run_node destroys the node: each tick ends on the stop
+        event, so the join is short; its timeout only guards against a stuck middleware call (a
+        2 s timeout could expire on a loaded machine and leave the thread publishing on a node
+        being destroyed)."""
         self._stop_event.set()
-        self._thread.join(timeout=2.0)
+        self._thread.join(timeout=10.0)
+        if self._thread.is_alive():
+            print("[sim] the physics thread did not stop within 10 s", file=sys.stderr)
 
 
 def main(args: list[str] | None = None) -> int:
