@@ -15,7 +15,7 @@ DESCRIPTION = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=180.0, help="wall seconds to run (default 180)")
-    parser.add_argument("--method", choices=("root", "sequential", "pairwise"), default="root")
+    parser.add_argument("--method", choices=("root", "sequential", "pairwise", "insertion"), default="root")
     parser.add_argument("--profile", choices=("nominal", "shifted", "real"), default="nominal")
     parser.add_argument("--teacher", default="oracle", help="scripted teacher preset (default oracle)")
 

@@ -17,7 +17,7 @@ DESCRIPTION = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--from-bag", required=True, metavar="BAG", help="bag directory or .mcap file")
-    parser.add_argument("--method", choices=["auto", "pairwise", "sequential", "root"], default="auto",
+    parser.add_argument("--method", choices=["auto", "pairwise", "sequential", "root", "insertion"], default="auto",
                         help="comparison method the answers were collected with (auto: detect)")
     parser.add_argument("--carry-ranking", action="store_true",
                         help="the session kept its ranking across reward updates (CollectorConfig)")

@@ -29,7 +29,7 @@ __all__ = ["ANSWERS_TOPIC", "BagPreferences", "load_answers", "rebuild_pairs"]
 ANSWERS_TOPIC = "/preference/answers"
 #: Tried in this order when the method is not given: root and sequential differ only in which
 #: defender they accept (the closure of a given answer sequence is the same); pairwise has none.
-_AUTO_ORDER = ("root", "sequential")
+_AUTO_ORDER = ("root", "sequential", "insertion")
 
 
 @dataclass
