@@ -24,6 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--holdout-fraction", type=float, default=0.2, help="pairs held out for accuracy")
     parser.add_argument("--epochs", type=int, default=200, help="maximum training epochs")
     parser.add_argument("--hidden", type=int, default=256, help="encoder width")
+    parser.add_argument("--inputs", choices=["auto", "state_action", "potential"], default="auto",
+                        help="reward-model form (RewardModelConfig.inputs); auto: potential, the system's "
+                             "default, when every recorded segment carries its next state, else state_action "
+                             "(bags recorded by an older seqrank)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("-o", "--output", default="", help="write the trained model (RewardModel.to_bytes)")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -55,10 +59,20 @@ def run(args: argparse.Namespace) -> int:
     order = rng.permutation(data.n_pairs)
     n_hold = min(int(round(args.holdout_fraction * data.n_pairs)), data.n_pairs - 1)
     obs_dim = int(data.observations.shape[-1])
-    model = RewardModel(obs_dim, N_ACTIONS, RewardModelConfig(hidden=args.hidden, max_epochs=args.epochs),
-                        seed=args.seed)
+    inputs = args.inputs
+    if inputs == "auto":
+        known = data.next_observations is not None and bool(np.isfinite(data.next_observations).all())
+        inputs = "potential" if known else "state_action"
+        if not known and not args.json:
+            print("segments without their next state (an older bag): training the state_action model")
+    model = RewardModel(obs_dim, N_ACTIONS, RewardModelConfig(hidden=args.hidden, max_epochs=args.epochs,
+                                                              inputs=inputs), seed=args.seed)
     held = data.subset(order[:n_hold]) if n_hold else None
-    report = model.train(data.subset(order[n_hold:]), rng, held)
+    try:
+        report = model.train(data.subset(order[n_hold:]), rng, held)
+    except ValueError as exc:  # e.g. a bag recorded before segments carried their next state
+        print(f"seqrank train-reward: {args.from_bag}: {exc}", file=sys.stderr)
+        return 1
     if args.output:
         with open(args.output, "wb") as f:
             f.write(model.to_bytes())
@@ -66,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     result = {
         "bag": str(args.from_bag), "method": prefs.method, "answers": n_answers,
         "duplicate_answers_ignored": prefs.duplicates, "sessions": prefs.sessions,
-        "segments": int(data.observations.shape[0]), "pairs": data.n_pairs,
+        "segments": int(data.observations.shape[0]), "pairs": data.n_pairs, "inputs": inputs,
         "efficiency": data.n_pairs / n_answers, "train_pairs": report.n_train,
         "heldout_pairs": report.n_heldout, "epochs": report.epochs,
         "train_accuracy": report.train_accuracy, "heldout_accuracy": report.heldout_accuracy,

@@ -297,6 +297,16 @@ class LabelStore:
                 f"{(*stored_dims, stored_cfg.get('segment', {}).get('length'))}, but this collector "
                 f"uses {(obs_dim, n_actions, config.segment.length)}; give the node another data_dir")
         changed = sorted(_diff(stored_cfg, current))
+        if config.reward.inputs == "potential":
+            # The transition reward model needs the state after each segment's last step.
+            missing = self._query("SELECT COUNT(*) FROM segments WHERE next_observation IS NULL "
+                                  "AND n_absorbing = 0")[0][0]
+            if missing:
+                raise ConfigMismatchError(
+                    f"the label store {self.path} holds {missing} segments stored without the state after "
+                    "their last step (recorded by an older seqrank), which the transition reward model "
+                    "(reward.inputs potential) needs: resume with reward.inputs:=state_action, or give the "
+                    "node another data_dir")
         try:
             answers = self.answers()
             segments = [self._segment(row) for row in self._query("SELECT * FROM segments")]

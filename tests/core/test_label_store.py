@@ -333,3 +333,20 @@ def test_one_process_at_a_time(tmp_path: Path) -> None:
         with pytest.raises(LabelStoreError, match="in use"):
             LabelStore(path)
     LabelStore(path).close()  # released on close (and by the kernel when a process dies)
+
+
+def test_a_store_without_next_states_is_refused_for_the_transition_model(tmp_path: Path) -> None:
+    """Segments stored without the state after their last step (an older seqrank) cannot train
+    the potential reward model: resuming with it is refused with the reason, nothing changes."""
+    path = label_store_path(tmp_path)
+    with LabelStore(path) as store:
+        c, _ = store.open_collector(OBS_DIM, 8, replace(_config(n=3), train_reward_model=False),
+                                    np.random.default_rng(0))
+        _feed(c)  # add_episode: no next states
+        _answer(store, c, [1, 2, 1], [])
+    before = path.read_bytes()
+    potential = replace(_config(n=3), reward=RewardModelConfig(hidden=8, max_epochs=3, inputs="potential"))
+    with LabelStore(path) as store:
+        with pytest.raises(ConfigMismatchError, match="reward.inputs:=state_action"):
+            store.open_collector(OBS_DIM, 8, potential, np.random.default_rng(0))
+    assert path.read_bytes() == before

@@ -474,6 +474,12 @@ def test_train_reward_from_bag_reports_heldout_accuracy(tmp_path: Path, capsys) 
     assert report["heldout_accuracy"] is not None and report["heldout_accuracy"] > 0.6
     from seqrank_core.reward_model import RewardModel
     assert RewardModel.from_bytes(model_path.read_bytes()).obs_dim == 6
+    # These segments carry no next state (as bags of older releases): auto falls back to the
+    # state-action model, and asking for the transition model is refused with the reason.
+    assert report["inputs"] == "state_action"
+    assert main(["train-reward", "--from-bag", str(tmp_path / "answers"), "--epochs", "2", "--hidden", "8",
+                 "--inputs", "potential"]) == 1
+    assert "next observation" in capsys.readouterr().err
 
 
 def test_sample_bag_holds_the_suite_topics() -> None:
