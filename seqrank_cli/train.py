@@ -54,7 +54,8 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", "--out-dir", dest="out_dir", default=None, metavar="DIR",
                         help=f"output directory (default: {TrainConfig.out_dir!r})")
     add_dataclass_arguments(parser, DQNConfig, prefix="dqn_", group_title="DQN")
-    add_dataclass_arguments(parser, RewardModelConfig, prefix="reward_model_", group_title="reward model")
+    add_dataclass_arguments(parser, RewardModelConfig, prefix="reward_model_", group_title="reward model",
+                            defaults=TrainConfig().reward_model)
     parser.add_argument("--env-factory", default="sim:make_env", metavar="MODULE:CALLABLE",
                         help="env factory called as factory(profile=..., seed=...) (default: sim:make_env)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -79,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
         config = dataclass_from_namespace(
             TrainConfig, args,
             dqn=dataclass_from_namespace(DQNConfig, args, prefix="dqn_"),
-            reward_model=dataclass_from_namespace(RewardModelConfig, args, prefix="reward_model_"),
+            reward_model=dataclass_from_namespace(RewardModelConfig, args, prefix="reward_model_",
+                                                  base=TrainConfig().reward_model),
         )
         factory = _resolve_factory(args.env_factory)
     except (ValueError, ImportError, AttributeError) as err:

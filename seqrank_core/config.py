@@ -143,11 +143,13 @@ def add_dataclass_arguments(
     prefix: str = "",
     skip: typing.Iterable[str] = (),
     group_title: str | None = None,
+    defaults: Any = None,
 ) -> None:
     """Add one ``--prefix-field-name`` flag per field of ``cls``; defaults stay ``None``.
 
     Leaving the default ``None`` lets :func:`dataclass_from_namespace` keep the dataclass's own
-    default, so a default is written in one place only.
+    default (or the values of its ``base``), so a default is written in one place only; the help
+    shows the values of ``defaults`` (an instance of ``cls``) when given, else the class's.
     """
     target: Any = parser.add_argument_group(group_title) if group_title else parser
     skipped = set(skip)
@@ -156,7 +158,8 @@ def add_dataclass_arguments(
             continue
         flag = "--" + (prefix + cf.name).replace("_", "-")
         # argparse %-formats help strings: a literal % in a docstring must be doubled.
-        help_text = f"{cf.doc} (default: {cf.default!r})".strip().replace("%", "%%")
+        default = getattr(defaults, cf.name) if defaults is not None else cf.default
+        help_text = f"{cf.doc} (default: {default!r})".strip().replace("%", "%%")
         dest = prefix + cf.name
         if cf.type is bool:
             target.add_argument(flag, dest=dest, type=_parse_bool, default=None,
@@ -169,16 +172,17 @@ def add_dataclass_arguments(
             target.add_argument(flag, dest=dest, type=cf.type, default=None, help=help_text)
 
 
-def dataclass_from_namespace(cls: type, args: argparse.Namespace, prefix: str = "",
+def dataclass_from_namespace(cls: type, args: argparse.Namespace, prefix: str = "", base: Any = None,
                              **overrides: Any) -> Any:
-    """Build ``cls`` from flags added by :func:`add_dataclass_arguments` (unset flags keep defaults)."""
+    """Build ``cls`` from flags added by :func:`add_dataclass_arguments` (unset flags keep the
+    class defaults, or the values of ``base``, an instance of ``cls``)."""
     values: dict[str, Any] = {}
     for cf in config_fields(cls):
         value = getattr(args, prefix + cf.name, None)
         if value is not None:
             values[cf.name] = tuple(value) if cf.type is tuple else value
     values.update(overrides)
-    return cls(**values)
+    return dataclasses.replace(base, **values) if base is not None else cls(**values)
 
 
 def replace_validated(config: Any, **changes: Any) -> Any:
