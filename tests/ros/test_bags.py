@@ -187,6 +187,23 @@ def _stop(proc: subprocess.Popen, timeout: float = 15.0) -> str:
     return processes.stop(proc, timeout=timeout) or ""
 
 
+def _stop_then_destroy(node, procs: list, names: tuple[str, ...] = ("rosbag2_player", "recorder")) -> list[str]:
+    """Stop ``procs``, wait (at most 30 s) until their nodes have left the ROS graph as ``node``
+    sees it, then destroy ``node``; returns the processes' output.
+
+    Destroying the test's last node deletes its DDS participant, and in this Fast DDS that
+    deadlocks for good when a discovery callback is in flight (a peer going away at that very
+    moment, such as a player ending its playback; see seqrank_ros.node_utils.arm_exit_watchdog).
+    It hung this test process once, destroying its node as the player exited. Once the peers'
+    departure has reached the graph, their discovery callbacks are over."""
+    outs = [_stop(p) for p in procs]
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and any(n in names for n in node.get_node_names()):
+        time.sleep(0.05)
+    node.destroy_node()
+    return outs
+
+
 def _resume_when_matched(node, sub, player: subprocess.Popen) -> None:
     """Resume a player started paused once ``sub`` has matched it: a volatile message published
     before the match is gone, and a loaded machine matches slowly. (The player's side of the
@@ -215,7 +232,7 @@ def test_player_republishes_in_order_with_recorded_timing(tmp_path: Path, ros_en
     rclpy.init()
     stamps: list[tuple[float, float]] = []
     latched: list[bool] = []
-    player = None
+    player, out = None, ""
     try:
         node = Node("bag_test_listener")
         # The time each message left the player (its DDS source timestamp): the player's timing,
@@ -230,10 +247,11 @@ def test_player_republishes_in_order_with_recorded_timing(tmp_path: Path, ros_en
         deadline = time.monotonic() + 30
         while len(stamps) < 60 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.01)
-        node.destroy_node()
+        out = _stop_then_destroy(node, [player])[0]
     finally:
         rclpy.shutdown()
-        out = _stop(player) if player is not None else ""
+        if player is not None and player.returncode is None:  # the test failed before the stop
+            out = _stop(player)
     assert len(stamps) == 60, f"got {len(stamps)} of 60 messages; player said: {out[-2000:]}"
     assert [p for _, p in stamps] == pytest.approx([0.001 * i for i in range(60)]), "order"
     late = np.array([t for t, _ in stamps]) - stamps[0][0] - np.arange(60) * 0.020
@@ -273,7 +291,7 @@ def test_player_plays_intact_part_of_truncated_bag(tmp_path: Path, ros_env) -> N
         deadline = time.monotonic() + 30
         while len(got) < len(intact) and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.01)
-        node.destroy_node()
+        _stop_then_destroy(node, [player])
     finally:
         rclpy.shutdown()
         if player is not None:
@@ -313,8 +331,7 @@ def test_recorder_records_raw_messages_and_offered_qos(tmp_path: Path, ros_env) 
         deadline = time.monotonic() + 60
         while recorded() < 201 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
-        out = _stop(recorder)
-        node.destroy_node()
+        out = _stop_then_destroy(node, [recorder])[0]
     finally:
         rclpy.shutdown()
     assert recorder.returncode == 0, out[-2000:]
@@ -540,10 +557,10 @@ def test_replaying_answers_into_a_preference_node_never_counts_them(tmp_path: Pa
         refused = _call(node, submit, SubmitPreference.Request(query_id=replayed_ids[0], label=1,
                                                                source="replay"))
         s2 = _call(node, status, GetStatus.Request())
-        node.destroy_node()
+        out = _stop_then_destroy(node, [pref, player], ("preference", "rosbag2_player"))[0]
     finally:
         rclpy.shutdown()
-        out = _stop(pref)
+        _stop(pref)  # no-ops once stopped above
         _stop(player)
     assert player.returncode == 0
     assert (s.feedback_count, s.pair_count) == (0, 0), out[-2000:]
@@ -596,7 +613,7 @@ def test_player_services_pause_step_resume_and_clock(tmp_path: Path, ros_env) ->
         deadline = time.monotonic() + 30
         while len(got) < 20 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.02)
-        node.destroy_node()
+        _stop_then_destroy(node, [player])
     finally:
         rclpy.shutdown()
         _stop(player)

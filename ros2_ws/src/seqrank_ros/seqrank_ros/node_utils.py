@@ -101,6 +101,31 @@ def stopped_by_signal(exc: BaseException) -> bool:
     return isinstance(exc, RCLError) and not rclpy.ok()
 
 
+#: Seconds a node process may take, once its node is closed, to destroy it, shut rclpy down and
+#: exit before the exit watchdog ends it (see arm_exit_watchdog).
+EXIT_TIMEOUT = 10.0
+
+
+def arm_exit_watchdog(timeout: float | None = None) -> None:
+    """End this process ``timeout`` s from now, with every thread's traceback on stderr and exit
+    code 1, unless it has exited by then: for a process that is going away anyway (its node
+    closed, its files written).
+
+    Destroying the last node of a context deletes Fast DDS's participant, and that can deadlock
+    for good in this stack (Fast DDS 2.14.5, rmw_fastrtps, Jazzy wheels). Caught live in a test
+    process under load (gdb): the main thread, in rcl_node_fini -> rmw destroy_participant ->
+    ``DomainParticipant::set_listener``, spun on the CPU holding a mutex (its owner) that a UDP
+    receive thread waited for inside ``onWriterDiscovery`` (a peer's writer going away), i.e.
+    waiting for a discovery callback that could not finish. A discovery callback in flight as
+    the participant goes is enough: a node and its peers stopping together, as at the end of a
+    test or of a bag playback. faulthandler's watchdog is a C thread: it fires although the
+    stuck main thread holds the GIL.
+    """
+    import faulthandler
+
+    faulthandler.dump_traceback_later(EXIT_TIMEOUT if timeout is None else timeout, exit=True)
+
+
 def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | None = None) -> int:
     """rclpy.init / spin / destroy / shutdown, with Ctrl-C and external shutdown handled.
 
@@ -124,7 +149,11 @@ def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | No
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
-                close()
+                close()  # the node's own threads stopped, its files (a bag) finished
+        # From here on nothing is lost by ending the process: a middleware deadlock in the
+        # teardown below must not leave it hanging (arm_exit_watchdog).
+        arm_exit_watchdog()
+        if node is not None:
             node.destroy_node()
         shutdown_rclpy()
     return 0
