@@ -151,8 +151,10 @@ class TrainConfig:
     policy node acts)."""
     dqn: DQNConfig = field(default_factory=DQNConfig)
     """DQN hyper-parameters (CLI: ``--dqn-*``)."""
-    reward_model: RewardModelConfig = field(default_factory=RewardModelConfig)
-    """Reward model size and training schedule (CLI: ``--reward-model-*``)."""
+    reward_model: RewardModelConfig = field(default_factory=lambda: RewardModelConfig(inputs="potential"))
+    """Reward model size, form and training schedule (CLI: ``--reward-model-*``). The run's default
+    is the transition model (``inputs="potential"``, measured in docs/benchmarks.md); the paper's
+    state-action model is ``--reward-model-inputs state_action``."""
 
     def __post_init__(self) -> None:
         if self.steps < 1:

@@ -147,5 +147,6 @@ def test_node_parameter_defaults_are_the_core_defaults() -> None:
     for key in ("answers_per_update", "feedback_start", "session_interval", "feedback_budget"):
         assert pref[key] == getattr(collector, key), key
     assert SegmentConfig().length == train_cfg.segment_length
+    assert pref["reward.inputs"] == train_cfg.reward_model.inputs  # one reward-model form shipped
     # CollectorConfig's own defaults are what a node gets for anything defaults.yaml leaves out.
     assert CollectorConfig().method == train_cfg.method

@@ -13,3 +13,6 @@ preference:
     feedback_start: 1000
     session_interval: 250
     feedback_budget: 800
+    # The transition reward model, as `seqrank train` (docs/benchmarks.md has the measurement);
+    # `reward.inputs: state_action` is the paper's state-action model.
+    reward.inputs: potential

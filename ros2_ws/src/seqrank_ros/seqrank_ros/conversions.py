@@ -121,7 +121,8 @@ def transition_from_msg(msg: Transition, obs_dim: int, n_actions: int) -> dict:
     reward = float(msg.true_reward) if msg.has_true_reward else None
     if reward is not None and not math.isfinite(reward):
         raise ValueError("true_reward is not finite")
-    next_obs = finite_vector(msg.next_observation, obs_dim, "next_observation") if len(msg.next_observation) else obs
+    # An empty next_observation is unknown (not the same state): the segment then carries none.
+    next_obs = finite_vector(msg.next_observation, obs_dim, "next_observation") if len(msg.next_observation) else None
     joints = finite_vector(msg.joint_positions, 6, "joint_positions") if len(msg.joint_positions) else None
     return {"episode": int(msg.episode), "step": int(msg.step), "obs": obs, "action": int(msg.action),
             "true_reward": reward, "next_obs": next_obs, "joints": joints,
