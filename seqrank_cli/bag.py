@@ -73,7 +73,7 @@ def _record(args: argparse.Namespace) -> int:
     import threading
 
     from seqrank_ros.node_utils import shutdown_rclpy
-    from seqrank_ros.recorder import main as recorder_main
+    from seqrank_ros.bags.recorder import main as recorder_main
 
     params = {"output": args.output, "topics": ",".join(args.topics), "regex": args.regex,
               "exclude": args.exclude, "compression": args.compression,
@@ -89,7 +89,7 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _play(args: argparse.Namespace) -> int:
-    from seqrank_ros.player import main as player_main
+    from seqrank_ros.bags.player import main as player_main
 
     params = {"bag": args.bag, "rate": args.rate, "loop": args.loop, "topics": ",".join(args.topics),
               "exclude": args.exclude, "start_offset": args.start_offset, "clock": float(args.clock),
@@ -127,7 +127,7 @@ def format_info(reader) -> str:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from seqrank_ros.bagfile import BagError, BagReader
+    from seqrank_ros.bags.bagfile import BagError, BagReader
 
     try:
         reader = BagReader(args.bag, allow_truncated=args.allow_truncated)
@@ -142,8 +142,8 @@ def export_csv(bag: str | Path, topic: str, out, allow_truncated: bool = False) 
     """Write one topic as CSV rows (log_time_ns, publish_time_ns, flattened fields); returns rows."""
     from rclpy.serialization import deserialize_message
 
-    from seqrank_ros.bag_ros import flatten_message, message_class
-    from seqrank_ros.bagfile import BagError, BagReader
+    from seqrank_ros.bags.bag_ros import flatten_message, message_class
+    from seqrank_ros.bags.bagfile import BagError, BagReader
 
     reader = BagReader(bag, allow_truncated=allow_truncated)
     types = {t.name: t.type for t in reader.topics}
@@ -163,7 +163,7 @@ def export_csv(bag: str | Path, topic: str, out, allow_truncated: bool = False) 
 
 
 def _export(args: argparse.Namespace) -> int:
-    from seqrank_ros.bagfile import BagError
+    from seqrank_ros.bags.bagfile import BagError
 
     try:
         if args.output == "-":
@@ -183,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         return handler(args)
     except Exception as exc:  # BagError, bad parameters: a message, not a traceback
-        from seqrank_ros.bagfile import BagError
+        from seqrank_ros.bags.bagfile import BagError
 
         if isinstance(exc, (BagError, ValueError)):
             print(f"seqrank bag {args.bag_command}: {exc}", file=sys.stderr)

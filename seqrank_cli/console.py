@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_config(args: argparse.Namespace):
     """ConsoleConfig from the flags (raises ValueError for bad values)."""
-    from seqrank_ros.console_model import ConsoleConfig
+    from seqrank_ros.console.console_model import ConsoleConfig
 
     values = {name: getattr(args, name) for name in ("host", "port", "token", "width", "height",
                                                      "frame_ms", "profile")
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
-    from seqrank_ros.console_node import ConsoleNode
+    from seqrank_ros.console.console_node import ConsoleNode
     from seqrank_ros.node_utils import shutdown_rclpy, spin_guarded, stopped_by_signal
 
     try:
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
             return 0
         spinner = threading.Thread(target=spin_guarded, args=(executor, node), daemon=True)
         spinner.start()
-        from seqrank_ros.console_tui import TerminalConsole
+        from seqrank_ros.console.console_tui import TerminalConsole
 
         try:
             return TerminalConsole(node).run()

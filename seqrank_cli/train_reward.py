@@ -41,8 +41,8 @@ def run(args: argparse.Namespace) -> int:
 
     from seqrank_core.reward_model import RewardModel, RewardModelConfig
     from seqrank_core.task import N_ACTIONS
-    from seqrank_ros.bag_preferences import load_answers, rebuild_pairs
-    from seqrank_ros.bagfile import BagError
+    from seqrank_ros.bags.bag_preferences import load_answers, rebuild_pairs
+    from seqrank_ros.bags.bagfile import BagError
 
     if not 0.0 <= args.holdout_fraction < 1.0:
         print(f"--holdout-fraction must be in [0, 1), got {args.holdout_fraction}", file=sys.stderr)

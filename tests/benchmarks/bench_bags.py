@@ -6,7 +6,7 @@
 1. A publisher process sends /joint_states at ``--rate`` (1 kHz) plus the suite's topics at
    their usual rates (poses and speed scaling at 125 Hz, /clock at 250 Hz, /policy/transition,
    /preference/answers with two 10-step segments, a latched /reward_model of ~300 kB weights).
-   The recorder runs as its own process (``python -m seqrank_ros.recorder``), zstd compressed.
+   The recorder runs as its own process (``python -m seqrank_ros.bags.recorder``), zstd compressed.
    Drops = published - recorded, per topic. Messages/s and MB/s are over the publishing time.
 2. The player replays ``--play-seconds`` of that bag into a subscriber in this process; the
    timing error is |arrival - first arrival - (log_time - first log_time)| per /joint_states
@@ -98,10 +98,10 @@ def _publisher(duration: float, rate: float) -> int:
 
 
 def _record(duration: float, rate: float, bag: Path) -> dict:
-    from seqrank_ros.bagfile import BagReader
+    from seqrank_ros.bags.bagfile import BagReader
 
     env = dict(os.environ)
-    rec = subprocess.Popen([sys.executable, "-m", "seqrank_ros.recorder", "--ros-args", "-p", f"output:={bag}",
+    rec = subprocess.Popen([sys.executable, "-m", "seqrank_ros.bags.recorder", "--ros-args", "-p", f"output:={bag}",
                             "-p", "regex:='(/joint_states|/clock|/block_pose|/target_pose|/tcp_pose.*|/speed_scaling.*|/policy/.*|/preference/.*|/reward_model)'"],
                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     time.sleep(3.0)
@@ -131,7 +131,7 @@ def _play_timing(bag: Path, seconds: float) -> np.ndarray:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from seqrank_ros.bagfile import BagReader
+    from seqrank_ros.bags.bagfile import BagReader
 
     reader = BagReader(bag)
     stamps = [m.log_time for m in reader.messages({"/joint_states"})

@@ -35,7 +35,7 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 
 def _segments(n: int, length: int, seed: int):
-    from seqrank_ros.console_model import ShownSegment
+    from seqrank_ros.console.console_model import ShownSegment
     from tests.ros.test_console import push_episode
 
     rng = np.random.default_rng(seed)
@@ -48,8 +48,8 @@ def _segments(n: int, length: int, seed: int):
 
 def bench_render(n: int, length: int, width: int, height: int) -> dict:
     """Cold render and cached fetch times per segment (seconds)."""
-    from seqrank_ros.console_clips import ClipStore
-    from seqrank_ros.console_model import ConsoleConfig
+    from seqrank_ros.console.console_clips import ClipStore
+    from seqrank_ros.console.console_model import ConsoleConfig
 
     store = ClipStore(ConsoleConfig(width=width, height=height, cache_size=max(2, n)))
     try:

@@ -33,8 +33,8 @@ def _write_demo_bag(path: Path, n: int = 200, period_ns: int = 10_000_000, close
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Bool, String
 
-    from seqrank_ros.bag_ros import message_definition
-    from seqrank_ros.bagfile import BagTopic, BagWriter, BagWriterConfig
+    from seqrank_ros.bags.bag_ros import message_definition
+    from seqrank_ros.bags.bagfile import BagTopic, BagWriter, BagWriterConfig
 
     w = BagWriter(path, BagWriterConfig(**cfg))
     w.add_topic(BagTopic("/joint_states", "sensor_msgs/msg/JointState"),
@@ -64,7 +64,7 @@ def _write_demo_bag(path: Path, n: int = 200, period_ns: int = 10_000_000, close
 def test_write_read_round_trip_with_splits(tmp_path: Path) -> None:
     import yaml
 
-    from seqrank_ros.bagfile import BagReader
+    from seqrank_ros.bags.bagfile import BagReader
 
     bag = tmp_path / "demo"
     _, sent = _write_demo_bag(bag, n=600, chunk_size=4096, max_file_size=16_000,
@@ -137,7 +137,7 @@ def test_mcap_reader_sees_rosbag2_profile_schemas_and_metadata(tmp_path: Path) -
 
 
 def test_truncated_bag_gives_a_clear_error_and_its_intact_part_reads(tmp_path: Path) -> None:
-    from seqrank_ros.bagfile import BagReader, TruncatedBagError
+    from seqrank_ros.bags.bagfile import BagReader, TruncatedBagError
 
     bag = tmp_path / "crashed"
     w, sent = _write_demo_bag(bag, n=400, close=False, chunk_size=2048)
@@ -160,7 +160,7 @@ def test_bag_info_and_csv_export(tmp_path: Path) -> None:
     import csv
 
     from seqrank_cli.bag import export_csv, format_info
-    from seqrank_ros.bagfile import BagReader
+    from seqrank_ros.bags.bagfile import BagReader
 
     bag = tmp_path / "demo"
     _write_demo_bag(bag, n=30)
@@ -241,7 +241,7 @@ def test_player_republishes_in_order_with_recorded_timing(tmp_path: Path, ros_en
             JointState, "/joint_states",
             lambda m, info: stamps.append((info["source_timestamp"] * 1e-9, m.position[0])), 100)
         node.create_subscription(Bool, "/latched", lambda m: latched.append(m.data), LATCHED)
-        player = _ros_python(ros_env, "-m", "seqrank_ros.player", "--ros-args", "-p", f"bag:={bag}",
+        player = _ros_python(ros_env, "-m", "seqrank_ros.bags.player", "--ros-args", "-p", f"bag:={bag}",
                              "-p", "start_paused:=true", "-p", "rate:=1.0")
         _resume_when_matched(node, sub, player)
         deadline = time.monotonic() + 30
@@ -277,7 +277,7 @@ def test_player_plays_intact_part_of_truncated_bag(tmp_path: Path, ros_env) -> N
     refused = processes.run([sys.executable, "-m", "seqrank_cli.main", "bag", "play", str(bag)],
                             env=ros_env, timeout=30)
     assert refused.returncode == 1 and "truncated" in refused.stderr and "--allow-truncated" in refused.stderr
-    from seqrank_ros.bagfile import BagReader
+    from seqrank_ros.bags.bagfile import BagReader
     intact = [m for m in BagReader(bag, allow_truncated=True).messages() if m.topic == "/joint_states"]
     rclpy.init()
     got: list[float] = []
@@ -306,7 +306,7 @@ def test_recorder_records_raw_messages_and_offered_qos(tmp_path: Path, ros_env) 
     from std_msgs.msg import Bool
     from seqrank_interfaces.msg import Transition
 
-    from seqrank_ros.bagfile import BagReader
+    from seqrank_ros.bags.bagfile import BagReader
     from seqrank_ros.node_utils import LATCHED
 
     bag = tmp_path / "recorded"
@@ -317,7 +317,7 @@ def test_recorder_records_raw_messages_and_offered_qos(tmp_path: Path, ros_env) 
         latch = node.create_publisher(Bool, "/test_bags/latched", LATCHED)
         latch.publish(Bool(data=True))  # before the recorder exists: it must still get it
         pub = node.create_publisher(Transition, "/test_bags/transition", 100)
-        recorder = _ros_python(ros_env, "-m", "seqrank_ros.recorder", "--ros-args",
+        recorder = _ros_python(ros_env, "-m", "seqrank_ros.bags.recorder", "--ros-args",
                                "-p", f"output:={bag}", "-p", "regex:='/test_bags/.*'",
                                "-p", "scan_period_s:=0.2")
         deadline = time.monotonic() + 60
@@ -367,7 +367,7 @@ def _recorder_count(node):
 
 def _readable(bag: Path, topic: str) -> list:
     """What a reader gets from the intact part of a bag still being written (or [] for now)."""
-    from seqrank_ros.bagfile import BagReader
+    from seqrank_ros.bags.bagfile import BagReader
 
     try:
         return list(BagReader(bag, allow_truncated=True).messages({topic}))
@@ -381,14 +381,14 @@ def test_killed_recorder_leaves_a_bag_whose_intact_part_reads(tmp_path: Path, ro
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import String
 
-    from seqrank_ros.bagfile import BagReader, TruncatedBagError
+    from seqrank_ros.bags.bagfile import BagReader, TruncatedBagError
 
     bag = tmp_path / "killed"
     rclpy.init()
     try:
         node = Node("bag_test_crash")
         pub = node.create_publisher(String, "/test_bags/crash", 100)
-        recorder = _ros_python(ros_env, "-m", "seqrank_ros.recorder", "--ros-args", "-p", f"output:={bag}",
+        recorder = _ros_python(ros_env, "-m", "seqrank_ros.bags.recorder", "--ros-args", "-p", f"output:={bag}",
                                "-p", "topics:=/test_bags/crash", "-p", "scan_period_s:=0.2",
                                "-p", "flush_interval_s:=0.2")
         deadline = time.monotonic() + 60
@@ -427,9 +427,9 @@ def _answers_bag(path: Path, method: str, n_answers: int, rng: np.random.Generat
     from seqrank_core.reward_model import RewardModelConfig
     from seqrank_core.segments import Label, SegmentConfig
     from seqrank_core.teachers import make_teacher
-    from seqrank_ros.bag_preferences import ANSWERS_TOPIC
-    from seqrank_ros.bag_ros import message_definition
-    from seqrank_ros.bagfile import BagTopic, BagWriter
+    from seqrank_ros.bags.bag_preferences import ANSWERS_TOPIC
+    from seqrank_ros.bags.bag_ros import message_definition
+    from seqrank_ros.bags.bagfile import BagTopic, BagWriter
     from seqrank_ros.conversions import segment_to_msg
 
     obs_dim, horizon = 6, 5
@@ -463,7 +463,7 @@ def _answers_bag(path: Path, method: str, n_answers: int, rng: np.random.Generat
 
 @pytest.mark.parametrize("method", ["root", "sequential", "pairwise"])
 def test_pairs_rebuilt_from_bag_match_the_online_collector(tmp_path: Path, method: str) -> None:
-    from seqrank_ros.bag_preferences import load_answers, rebuild_pairs
+    from seqrank_ros.bags.bag_preferences import load_answers, rebuild_pairs
 
     collector = _answers_bag(tmp_path / "answers", method, 20, np.random.default_rng(1))
     prefs = rebuild_pairs(load_answers(tmp_path / "answers"))
@@ -500,7 +500,7 @@ def test_train_reward_from_bag_reports_heldout_accuracy(tmp_path: Path, capsys) 
 
 
 def test_sample_bag_holds_the_suite_topics() -> None:
-    from seqrank_ros.bagfile import BagReader
+    from seqrank_ros.bags.bagfile import BagReader
 
     sample = Path(__file__).resolve().parents[2] / "bags" / "sample"
     if not (sample / "metadata.yaml").exists():
@@ -534,16 +534,16 @@ def test_replaying_answers_into_a_preference_node_never_counts_them(tmp_path: Pa
     from rclpy.node import Node
     from seqrank_interfaces.srv import GetStatus, SubmitPreference
 
-    from seqrank_ros.bag_preferences import load_answers
+    from seqrank_ros.bags.bag_preferences import load_answers
 
     try:
-        import seqrank_ros.preference_node  # noqa: F401
+        import seqrank_ros.nodes.preference_node  # noqa: F401
     except ImportError:
         pytest.skip("preference node not in this checkout")
     bag = tmp_path / "answers"
     _answers_bag(bag, "root", 12, np.random.default_rng(3), duplicate=False)
     replayed_ids = [a.query_id for a in load_answers(bag).answers]
-    pref = _ros_python(ros_env, "-m", "seqrank_ros.preference_node", "--ros-args", "-p", "obs_dim:=6",
+    pref = _ros_python(ros_env, "-m", "seqrank_ros.nodes.preference_node", "--ros-args", "-p", "obs_dim:=6",
                        "-p", "segment.length:=5", "-p", f"data_dir:={tmp_path / 'data'}")
     player = _ros_python(ros_env, "-m", "seqrank_cli.main", "bag", "play", str(bag), "--rate", "20",
                          "--delay", "3.0")

@@ -122,7 +122,7 @@ def _pending(base: str) -> dict:
 
 
 def test_console_layout_matches_the_env() -> None:
-    from seqrank_ros import console_model as cm
+    from seqrank_ros.console import console_model as cm
     from seqrank_core.task import OBS_NAMES
     from sim.env import OBS_NAMES as ENV_OBS_NAMES
 
@@ -136,7 +136,7 @@ def test_console_layout_matches_the_env() -> None:
 def test_answer_validation() -> None:
     from http import HTTPStatus
 
-    from seqrank_ros.console_web import BadRequest, parse_answer
+    from seqrank_ros.console.console_web import BadRequest, parse_answer
 
     ok = json.dumps({"query_id": 3, "label": 2}).encode()
     assert parse_answer(ok, TOKEN, TOKEN) == (3, 2)
@@ -271,7 +271,7 @@ def test_terminal_console_through_a_pty(console_suite) -> None:
 
 
 def _query(defender: int = 1, method: str = "root"):
-    from seqrank_ros.console_model import ConsoleQuery, ShownSegment
+    from seqrank_ros.console.console_model import ConsoleQuery, ShownSegment
 
     rng = np.random.default_rng(3)
     sides = []
@@ -282,7 +282,7 @@ def _query(defender: int = 1, method: str = "root"):
 
 
 def test_query_board_long_poll_and_retire(ros_env) -> None:
-    from seqrank_ros.console_model import QueryBoard
+    from seqrank_ros.console.console_model import QueryBoard
 
     board = QueryBoard()
     t0 = time.monotonic()
@@ -297,8 +297,8 @@ def test_query_board_long_poll_and_retire(ros_env) -> None:
 
 
 def test_text_plot_draws_paths_on_a_common_scale(ros_env) -> None:
-    from seqrank_ros.console_model import ShownSegment
-    from seqrank_ros.console_tui import BLOCK_END, BLOCK_START, TARGET, render_query, text_plot
+    from seqrank_ros.console.console_model import ShownSegment
+    from seqrank_ros.console.console_tui import BLOCK_END, BLOCK_START, TARGET, render_query, text_plot
 
     obs = np.zeros((4, 10), np.float32)
     obs[:, 0] = [-0.1, -0.05, 0.0, 0.05]  # block moves +x towards a target at +0.15
@@ -319,8 +319,8 @@ def test_text_plot_draws_paths_on_a_common_scale(ros_env) -> None:
 
 
 def test_plot_mode_renders_nothing(ros_env) -> None:
-    from seqrank_ros.console_clips import ClipStore
-    from seqrank_ros.console_model import ConsoleConfig
+    from seqrank_ros.console.console_clips import ClipStore
+    from seqrank_ros.console.console_model import ConsoleConfig
 
     store = ClipStore(ConsoleConfig(plot=True))
     query = _query()

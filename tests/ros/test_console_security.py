@@ -23,11 +23,11 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("seqrank_ros.console_web", reason="run `source env.sh` (the built workspace)")
+pytest.importorskip("seqrank_ros.console.console_web", reason="run `source env.sh` (the built workspace)")
 
-from seqrank_ros.console_clips import ClipStore  # noqa: E402
-from seqrank_ros.console_model import AnswerResult, ConsoleConfig, QueryBoard  # noqa: E402
-from seqrank_ros.console_web import MAX_BODY_BYTES, ConsoleServer  # noqa: E402
+from seqrank_ros.console.console_clips import ClipStore  # noqa: E402
+from seqrank_ros.console.console_model import AnswerResult, ConsoleConfig, QueryBoard  # noqa: E402
+from seqrank_ros.console.console_web import MAX_BODY_BYTES, ConsoleServer  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 TOKEN = "security-token-0123456789"

@@ -635,7 +635,7 @@ def _feed(probe: Probe, pub, steps: list[tuple[int, int, bool]]) -> None:
 
 
 def _status_tuple(res) -> tuple:
-    from seqrank_ros.console_node import STATUS_FIELDS
+    from seqrank_ros.console.console_node import STATUS_FIELDS
 
     values = []
     for name in STATUS_FIELDS:
@@ -1155,8 +1155,8 @@ def player_proc(ros_env, tmp_path_factory):
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from seqrank_ros.bag_ros import message_definition
-    from seqrank_ros.bagfile import BagTopic, BagWriter, BagWriterConfig
+    from seqrank_ros.bags.bag_ros import message_definition
+    from seqrank_ros.bags.bagfile import BagTopic, BagWriter, BagWriterConfig
 
     tmp = tmp_path_factory.mktemp("fuzz_player")
     bag = tmp / "bag"
@@ -1167,7 +1167,7 @@ def player_proc(ros_env, tmp_path_factory):
         writer.write("/joint_states", serialize_message(JointState(name=["j"], position=[float(i)])), t0 + i * 10_000_000)
     writer.close()
     log = open(tmp / "player.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "seqrank_ros.player", "--ros-args", "-p", f"bag:={bag}",
+    proc = subprocess.Popen([sys.executable, "-m", "seqrank_ros.bags.player", "--ros-args", "-p", f"bag:={bag}",
                              "-p", "loop:=true", "-p", "exit_when_done:=false", "-p", "start_paused:=true",
                              "-p", "delay:=0.0"], env=ros_env, stdout=log, stderr=subprocess.STDOUT)
     probe = Probe("fuzz_player_probe")

@@ -27,7 +27,7 @@ def _start(ros_env: dict[str, str], data_dir: Path, log: Path, **params) -> subp
     """A preference node in its own process (as the launcher starts it), data in ``data_dir``."""
     args = {"use_sim_time": "false", "segment.length": "3", "answers_per_update": "3",
             "reward.hidden": "16", "reward.max_epochs": "5", "data_dir": str(data_dir), **params}
-    cmd = [sys.executable, "-m", "seqrank_ros.preference_node", "--ros-args", "-r", "__node:=preference"]
+    cmd = [sys.executable, "-m", "seqrank_ros.nodes.preference_node", "--ros-args", "-r", "__node:=preference"]
     for name, value in args.items():
         cmd += ["-p", f"{name}:={value}"]
     with open(log, "ab") as out:

@@ -140,7 +140,7 @@ def test_up_respawns_a_killed_policy_that_resumes_then_gives_up_on_a_crash_loop(
         killed = {nodes["policy"]}
         deadline = time.monotonic() + 60
         while proc.poll() is None and time.monotonic() < deadline:
-            pid = _node_pid(proc.pid, "seqrank_ros.policy_node")
+            pid = _node_pid(proc.pid, "seqrank_ros.nodes.policy_node")
             if pid is not None and pid not in killed:
                 os.kill(pid, signal.SIGKILL)
                 killed.add(pid)

@@ -131,8 +131,8 @@ def test_node_parameter_defaults_are_the_core_defaults() -> None:
     from seqrank_core.preferences import CollectorConfig
     from seqrank_core.segments import SegmentConfig
     from seqrank_core.task import N_ACTIONS, OBS_DIM, TaskConfig
-    from seqrank_ros.policy_node import PolicyNodeConfig
-    from seqrank_ros.preference_node import PreferenceNodeConfig
+    from seqrank_ros.nodes.policy_node import PolicyNodeConfig
+    from seqrank_ros.nodes.preference_node import PreferenceNodeConfig
 
     assert (PreferenceNodeConfig().obs_dim, PreferenceNodeConfig().n_actions) == (OBS_DIM, N_ACTIONS)
     train_cfg = TrainConfig()

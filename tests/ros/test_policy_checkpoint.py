@@ -123,7 +123,7 @@ def test_a_corrupt_checkpoint_stops_the_node_unless_told_to_start_fresh(ros_env,
         ckpt = policy_checkpoint_path(tmp_path / mode)
         ckpt.parent.mkdir(parents=True)
         ckpt.write_bytes(b"PK\x03\x04 this is not a checkpoint any more")
-        cmd = [sys.executable, "-m", "seqrank_ros.policy_node", "--ros-args", "-r", f"__node:=policy_{mode}",
+        cmd = [sys.executable, "-m", "seqrank_ros.nodes.policy_node", "--ros-args", "-r", f"__node:=policy_{mode}",
                "-p", f"data_dir:={tmp_path / mode}", "-p", f"on_bad_checkpoint:={mode}"]
         procs[mode] = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     out, _ = procs["fail"].communicate(timeout=90)

@@ -16,7 +16,8 @@ from tests.ros.suite import logs, running_nodes
 
 ROOT = Path(__file__).resolve().parents[2]
 PKG = ROOT / "ros2_ws/src/seqrank_ros/seqrank_ros"
-ROBOT_PC = ["motion_node", "policy_node", "preference_node", "teacher_node", "console_node"]
+ROBOT_PC = ["nodes.motion_node", "nodes.policy_node", "nodes.preference_node", "nodes.teacher_node",
+            "console.console_node"]
 FORBIDDEN = ("sim", "mujoco", "gymnasium")
 
 

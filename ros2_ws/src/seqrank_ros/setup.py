@@ -17,7 +17,7 @@ setup(
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
     # The console's static page (index.html, app.js, style.css) ships inside the package.
-    package_data={package_name: ["web/*"]},
+    package_data={package_name: ["console/web/*"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),

@@ -8,14 +8,14 @@ and the player are nodes too (a player is started by ``seqrank bag play``, not b
 from __future__ import annotations
 
 NODES: dict[str, tuple[str, str]] = {
-    "sim": ("seqrank_ros.sim_node", "sim_node"),
-    "motion": ("seqrank_ros.motion_node", "motion_node"),
-    "policy": ("seqrank_ros.policy_node", "policy_node"),
-    "preference": ("seqrank_ros.preference_node", "preference_node"),
-    "teacher": ("seqrank_ros.teacher_node", "teacher_node"),
-    "recorder": ("seqrank_ros.recorder", "recorder_node"),
-    "console": ("seqrank_ros.console_node", "console_node"),
-    "player": ("seqrank_ros.player", "player_node"),
+    "sim": ("seqrank_ros.nodes.sim_node", "sim_node"),
+    "motion": ("seqrank_ros.nodes.motion_node", "motion_node"),
+    "policy": ("seqrank_ros.nodes.policy_node", "policy_node"),
+    "preference": ("seqrank_ros.nodes.preference_node", "preference_node"),
+    "teacher": ("seqrank_ros.nodes.teacher_node", "teacher_node"),
+    "recorder": ("seqrank_ros.bags.recorder", "recorder_node"),
+    "console": ("seqrank_ros.console.console_node", "console_node"),
+    "player": ("seqrank_ros.bags.player", "player_node"),
 }
 #: Nodes ``seqrank up`` may start (the player replays a bag instead of a live suite).
 UP_NODES = tuple(n for n in NODES if n != "player")

@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 
-from seqrank_ros.bag_types import MCAP_MAGIC, BagError, BagMessage, BagTopic, TruncatedBagError, parse_qos
+from seqrank_ros.bags.bag_types import MCAP_MAGIC, BagError, BagMessage, BagTopic, TruncatedBagError, parse_qos
 
 __all__ = ["BagReader"]
 

@@ -6,7 +6,7 @@ A client of the preference node's public interface only: it listens to the latch
 a query is announced both segments are queued for rendering, so the page can show it at once.
 
 Run alone as ``seqrank console`` or in the suite as ``seqrank up --nodes ...,console``; its ROS
-parameters are the fields of :class:`~seqrank_ros.console_model.ConsoleConfig`.
+parameters are the fields of :class:`~seqrank_ros.console.console_model.ConsoleConfig`.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from rclpy.node import Node
 
 from seqrank_interfaces.msg import Query
 from seqrank_interfaces.srv import GetQuery, GetStatus, SubmitPreference
-from seqrank_ros.console_clips import ClipStore
-from seqrank_ros.console_model import AnswerResult, ConsoleConfig, ConsoleQuery, ConsoleUnavailable, QueryBoard
+from seqrank_ros.console.console_clips import ClipStore
+from seqrank_ros.console.console_model import AnswerResult, ConsoleConfig, ConsoleQuery, ConsoleUnavailable, QueryBoard
 from seqrank_ros import names
 from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node
 from seqrank_ros.params import declare_config
@@ -66,7 +66,7 @@ class ConsoleNode(Node):
         Diagnostics(self, lambda: (DiagnosticStatus.OK, "console", dict(self._counts)))
         self.server = None
         if web:
-            from seqrank_ros.console_web import ConsoleServer
+            from seqrank_ros.console.console_web import ConsoleServer
 
             self.server = ConsoleServer(self, self.token)
             self.server.serve_in_thread()

@@ -10,7 +10,7 @@ from pathlib import Path
 import yaml
 from mcap.writer import CompressionType, Writer
 
-from seqrank_ros.bag_types import (METADATA_VERSION, ROS_DISTRO, BagError, BagTopic,
+from seqrank_ros.bags.bag_types import (METADATA_VERSION, ROS_DISTRO, BagError, BagTopic,
                                    qos_profiles_yaml, with_count)
 
 __all__ = ["BagWriter", "BagWriterConfig"]

@@ -16,10 +16,10 @@ the last chunk; :class:`BagReader` then reports the truncation clearly and, when
 every intact chunk.
 """
 
-from seqrank_ros.bag_reader import BagReader
-from seqrank_ros.bag_types import (INFINITE_DURATION, METADATA_VERSION, ROS_DISTRO, BagError,
+from seqrank_ros.bags.bag_reader import BagReader
+from seqrank_ros.bags.bag_types import (INFINITE_DURATION, METADATA_VERSION, ROS_DISTRO, BagError,
                                    BagMessage, BagTopic, TruncatedBagError, qos_profiles_yaml)
-from seqrank_ros.bag_writer import BagWriter, BagWriterConfig
+from seqrank_ros.bags.bag_writer import BagWriter, BagWriterConfig
 
 __all__ = [
     "INFINITE_DURATION",

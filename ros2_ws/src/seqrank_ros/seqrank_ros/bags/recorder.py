@@ -4,7 +4,7 @@ Subscribes to every topic (or a list, or a regex) with generic raw subscriptions
 are written as the CDR bytes that arrived, never decoded. QoS follows each topic's publishers
 (transient local for latched topics, best effort when a publisher is), and their offers are
 stored as ``offered_qos_profiles`` so that the player can offer the same. New topics are picked
-up by a periodic re-scan. File handling lives in :mod:`seqrank_ros.bagfile`.
+up by a periodic re-scan. File handling lives in :mod:`seqrank_ros.bags.bagfile`.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from pathlib import Path
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 
-from seqrank_ros.bag_ros import message_class, message_definition, qos_from_offers, qos_to_dict
-from seqrank_ros.bagfile import BagTopic, BagWriter, BagWriterConfig
+from seqrank_ros.bags.bag_ros import message_class, message_definition, qos_from_offers, qos_to_dict
+from seqrank_ros.bags.bagfile import BagTopic, BagWriter, BagWriterConfig
 from seqrank_ros.node_utils import Diagnostics, run_node
 from seqrank_ros.params import declare_config
 

@@ -19,7 +19,7 @@ from typing import Any, Iterable
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
-from seqrank_ros.bag_types import INFINITE_DURATION
+from seqrank_ros.bags.bag_types import INFINITE_DURATION
 
 __all__ = ["flatten_message", "message_class", "message_definition", "qos_from_offers", "qos_to_dict"]
 

@@ -31,8 +31,8 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from seqrank_ros.bag_ros import message_class, qos_from_offers
-from seqrank_ros.bagfile import BagMessage, BagReader
+from seqrank_ros.bags.bag_ros import message_class, qos_from_offers
+from seqrank_ros.bags.bagfile import BagMessage, BagReader
 from seqrank_ros.node_utils import run_node
 from seqrank_ros.params import declare_config
 

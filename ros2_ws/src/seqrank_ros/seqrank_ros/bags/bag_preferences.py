@@ -21,7 +21,7 @@ from seqrank_core.comparison import ComparisonMethod, make_method
 from seqrank_core.preferences import AnswerRecord
 from seqrank_core.reward_model import PairDataset
 from seqrank_core.segments import Label, Segment
-from seqrank_ros.bagfile import BagError, BagReader
+from seqrank_ros.bags.bagfile import BagError, BagReader
 from seqrank_ros.conversions import segment_from_msg
 
 __all__ = ["ANSWERS_TOPIC", "BagPreferences", "load_answers", "rebuild_pairs"]

@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Protocol
 from urllib.parse import parse_qs, urlsplit
 
-from seqrank_ros.console_clips import ClipStore
-from seqrank_ros.console_model import (LABELS, AnswerResult, ConsoleConfig, ConsoleUnavailable, is_loopback_host,
+from seqrank_ros.console.console_clips import ClipStore
+from seqrank_ros.console.console_model import (LABELS, AnswerResult, ConsoleConfig, ConsoleUnavailable, is_loopback_host,
                                        QueryBoard, ShownSegment)
 
 #: The static page; located beside this module so a symlink install serves it unchanged.

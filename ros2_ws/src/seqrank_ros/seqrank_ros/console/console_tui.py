@@ -16,8 +16,8 @@ from typing import TextIO
 
 import numpy as np
 
-from seqrank_ros.console_model import DEFENDER_SIDES, ConsoleQuery, ConsoleUnavailable, ShownSegment
-from seqrank_ros.console_web import ConsoleBackend
+from seqrank_ros.console.console_model import DEFENDER_SIDES, ConsoleQuery, ConsoleUnavailable, ShownSegment
+from seqrank_ros.console.console_web import ConsoleBackend
 
 #: Key bytes -> SubmitPreference label (arrow keys arrive as ANSI escape sequences).
 KEYS: dict[bytes, int] = {b"\x1b[D": 1, b"\x1bOD": 1, b"1": 1, b"\x1b[C": 2, b"\x1bOC": 2, b"2": 2,

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from seqrank_ros.console_model import OBS_DIM, ConsoleConfig, ShownSegment
+from seqrank_ros.console.console_model import OBS_DIM, ConsoleConfig, ShownSegment
 
 _LOG = logging.getLogger("seqrank.console")
 

@@ -1,0 +1,1 @@
+"""The operator console: model, web server, terminal UI, clips and its node."""
