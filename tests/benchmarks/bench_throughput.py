@@ -250,7 +250,7 @@ def _children(pid: int) -> dict[int, list[str]]:
 
 
 def _node_name(cmdline: list[str]) -> str | None:
-    """``__node:=<name>`` of a launcher child (``python -m seqrank_ros.<module> --ros-args ...``)."""
+    """``__node:=<name>`` of a launcher child (``python -m seqrank_ros.<family>.<module> --ros-args ...``)."""
     if not any(a.startswith("seqrank_ros.") for a in cmdline):
         return None
     return next((a.split(":=", 1)[1] for a in cmdline if a.startswith("__node:=")), None)

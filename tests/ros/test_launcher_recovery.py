@@ -104,7 +104,7 @@ def test_up_respawns_a_killed_policy_that_resumes_then_gives_up_on_a_crash_loop(
         # subscription after the first checkpoint is already written.
         wait(lambda: ckpt.is_file() and _steps_in(ckpt) >= INTERVAL, 120, "a policy checkpoint")
         wait(lambda: bool(seen), 60, "the probe to receive a transition")
-        nodes = {m: _node_pid(proc.pid, f"seqrank_ros.{m}_node") for m in ("sim", "motion", "policy")}
+        nodes = {m: _node_pid(proc.pid, f"seqrank_ros.nodes.{m}_node") for m in ("sim", "motion", "policy")}
         assert all(nodes.values()), nodes
         log = run / "logs" / "policy.log"
         first_run = len(log.read_text())
