@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _jobs import ROOT, Job, run_jobs  # noqa: E402
+from seqrank_cli.bench_jobs import ROOT, Job, run_jobs  # noqa: E402
 from bench_train import jobs_for  # noqa: E402
 
 METHODS = ("pairwise", "sequential", "root")

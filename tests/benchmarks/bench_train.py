@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _jobs import ROOT, Job, run_jobs  # noqa: E402
+from seqrank_cli.bench_jobs import ROOT, Job, run_jobs  # noqa: E402
 
 RUN_ARGS = {
     "true": ["--reward", "true"],

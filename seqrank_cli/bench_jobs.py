@@ -1,4 +1,5 @@
-"""Run ``seqrank train`` subprocesses a few at a time (shared by bench_train and bench_table4).
+"""Run ``seqrank train`` subprocesses a few at a time (shared by the bench_train and bench_table4
+scripts of ``seqrank bench``; in the package, so the benchmarks do not depend on each other's files).
 
 Each job writes ``<out>/metrics.json``; with ``reuse`` a job whose metrics.json already exists
 for the same number of steps is read instead of rerun, so an interrupted grid resumes.
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass(frozen=True)
