@@ -140,7 +140,10 @@ class PlayerNode(Node):
                 self.get_logger().info(f"playback finished: {self.published} messages published")
                 self._wait_for_acks(ACK_TIMEOUT)
         except Exception as exc:  # noqa: BLE001 - report, do not die silently in a thread
-            if not self._stop:
+            # A Ctrl-C can shut the context down (rclpy's signal handler) before close() sets
+            # _stop: a wait or publish then fails on the invalid context. That is a stop, not a
+            # failure of the playback.
+            if not self._stop and self.context.ok():
                 self.get_logger().error(f"playback failed: {exc}")
         if self.config.exit_when_done and not self._stop:
             self._done.trigger()
