@@ -700,11 +700,10 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
             # 3. the teacher answers every query the service's schedule offers now; 4. a new
             # reward model relabels the replay, as /reward_model does in the policy node.
             if learned:
-                while True:
-                    returns.apply(teacher, config.segment_length, config.max_episode_steps)
-                    result = service.answer_with(teacher, teacher_rng)
-                    if result is None:
-                        break
+                while (query := service.get_query()[0]) is not None:  # as the teacher node: margin, answer
+                    returns.apply(teacher, query.left.length, config.max_episode_steps)
+                    result = service.submit(query.query_id, teacher.answer(query.left, query.right, teacher_rng),
+                                            f"teacher:{teacher.name}")
                     assert result.accepted, result.message  # the trainer only answers the pending query
                 if service.reward_model_version != learner.reward_model_version:
                     status = service.status()
