@@ -46,19 +46,22 @@ def _publisher(duration: float, rate: float) -> int:
     from std_msgs.msg import Float64
     from seqrank_interfaces.msg import Preference, RewardModel, Segment, Transition
 
-    from seqrank_ros.node_utils import LATCHED
+    from seqrank_ros.node_utils import LATCHED, stream_qos
 
     rclpy.init()
     node = Node("bench_publisher")
-    pubs = {"/joint_states": node.create_publisher(JointState, "/joint_states", 1000),
-            "/clock": node.create_publisher(Clock, "/clock", 100),
-            "/speed_scaling_state_broadcaster/speed_scaling": node.create_publisher(
-                Float64, "/speed_scaling_state_broadcaster/speed_scaling", 100),
+    # The stream topics with the sim node's QoS (a history of node_utils.STREAM_COVER_S seconds
+    # of the stream); the event topics with the depth their nodes give them.
+    pubs = {"/joint_states": node.create_publisher(JointState, "/joint_states", stream_qos(rate)),
             "/policy/transition": node.create_publisher(Transition, "/policy/transition", 100),
             "/preference/answers": node.create_publisher(Preference, "/preference/answers", 100),
             "/reward_model": node.create_publisher(RewardModel, "/reward_model", LATCHED)}
+    pubs["/clock"] = node.create_publisher(Clock, "/clock", stream_qos(SUITE_RATES["/clock"]))
     for t in ("/tcp_pose_broadcaster/pose", "/block_pose", "/target_pose"):
-        pubs[t] = node.create_publisher(PoseStamped, t, 100)
+        pubs[t] = node.create_publisher(PoseStamped, t, stream_qos(SUITE_RATES[t]))
+    pubs["/speed_scaling_state_broadcaster/speed_scaling"] = node.create_publisher(
+        Float64, "/speed_scaling_state_broadcaster/speed_scaling",
+        stream_qos(SUITE_RATES["/speed_scaling_state_broadcaster/speed_scaling"]))
     rng = np.random.default_rng(0)
     seg = Segment(segment_id=1, length=10, obs_dim=12, observations=rng.normal(size=120).astype(np.float32).tolist(),
                   actions=[1] * 10, true_rewards=[0.0] * 10)
@@ -90,7 +93,13 @@ def _publisher(duration: float, rate: float) -> int:
                 counts[topic] += 1
                 due[topic] = when + periods[topic]
         time.sleep(max(0.0, min(due.values()) - time.monotonic()))
-    time.sleep(1.0)  # let the last samples arrive before the publisher goes away
+    # A publisher's history is gone with its process: wait until the recorder has acknowledged
+    # every sample (a slow recorder may lag by seconds), as a node that stops cleanly would.
+    from rclpy.duration import Duration
+
+    unacked = [t for t, p in pubs.items() if not p.wait_for_all_acked(Duration(seconds=30))]
+    if unacked:
+        print(f"not acknowledged within 30 s: {unacked}", file=sys.stderr, flush=True)
     print(json.dumps(counts), flush=True)
     node.destroy_node()
     rclpy.shutdown()
@@ -111,7 +120,9 @@ def _record(duration: float, rate: float, bag: Path) -> dict:
     out = pub.communicate(timeout=duration + 120)[0]
     published = json.loads(out.strip().splitlines()[-1])
     rec.send_signal(signal.SIGINT)
-    rec.communicate(timeout=60)
+    rec_out = rec.communicate(timeout=60)[0]
+    if rec.returncode != 0:
+        print(f"recorder exited {rec.returncode}:\n{rec_out[-3000:]}")
     reader = BagReader(bag)
     recorded = {t.name: t.message_count for t in reader.topics}
     payload = sum(len(m.data) for m in reader.messages())

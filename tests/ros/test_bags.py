@@ -350,6 +350,45 @@ def test_recorder_records_raw_messages_and_offered_qos(tmp_path: Path, ros_env) 
         assert sum(c.msgcount for c in ar.connections) == 201
 
 
+def test_stopped_recorder_writes_every_message_it_acknowledged(tmp_path: Path, ros_env) -> None:
+    """A burst that the recorder lags behind, every sample acknowledged by its DDS reader, then
+    SIGINT at once: the recorder drains its queue before it closes the bag (run_node's drain),
+    so nothing it acknowledged is lost, and the bag is complete (summary and metadata.yaml)."""
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.node import Node
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from seqrank_ros.bags.bagfile import BagReader
+    from seqrank_ros.node_utils import stream_qos
+
+    bag = tmp_path / "drained"
+    n = 9000  # within the recorder's queue depth (10,000), so only a drain can lose it
+    rclpy.init()
+    try:
+        node = Node("bag_test_burst")
+        pub = node.create_publisher(JointState, "/test_bags/burst", stream_qos(2000.0))
+        recorder = _ros_python(ros_env, "-m", "seqrank_ros.bags.recorder", "--ros-args", "-p", f"output:={bag}",
+                               "-p", "topics:=/test_bags/burst", "-p", "scan_period_s:=0.2")
+        deadline = time.monotonic() + 60
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert pub.get_subscription_count() == 1, "recorder did not subscribe"
+        msg = JointState(name=[f"j{i}" for i in range(6)], velocity=[0.0] * 6, effort=[0.0] * 6)
+        for i in range(n):  # as fast as Python publishes: far faster than the recorder writes
+            msg.position = [float(i)] * 6
+            pub.publish(msg)
+        assert pub.wait_for_all_acked(Duration(seconds=60)), "the recorder never acknowledged the burst"
+        out = _stop_then_destroy(node, [recorder])[0]
+    finally:
+        rclpy.shutdown()
+    assert recorder.returncode == 0, out[-2000:]
+    assert (bag / "metadata.yaml").exists(), out[-2000:]
+    got = [int(deserialize_message(m.data, JointState).position[0]) for m in BagReader(bag).messages()]
+    assert got == list(range(n)), f"{n - len(got)} acknowledged messages lost; output:\n{out[-2000:]}"
+
+
 def _recorder_count(node):
     """A function giving the message count of the recorder's latest /diagnostics (spin ``node``)."""
     from diagnostic_msgs.msg import DiagnosticArray

@@ -1,7 +1,8 @@
-"""Pieces every node shares: the Jazzy main() boilerplate, latched QoS and /diagnostics."""
+"""Pieces every node shares: the Jazzy main() boilerplate, latched and stream QoS and /diagnostics."""
 
 from __future__ import annotations
 
+import math
 import sys
 import traceback
 from typing import Callable
@@ -20,6 +21,24 @@ CALLBACK_ERRORS: list = [0, ""]
 LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: Seconds of a stream that a publisher's history holds (:func:`stream_qos`).
+STREAM_COVER_S = 5.0
+
+
+def stream_qos(rate_hz: float, cover_s: float = STREAM_COVER_S) -> QoSProfile:
+    """Reliable KEEP_LAST QoS for a topic published at ``rate_hz``, its depth ``cover_s`` seconds.
+
+    A reliable KEEP_LAST writer never blocks: once its history is full it overwrites the oldest
+    sample, acknowledged or not. A subscriber that stalls longer than the history lasts (the
+    recorder on a starved core) then loses samples for good; 52 of 250 Hz /clock were lost that
+    way in 10 minutes with a depth of 100 (0.4 s). A depth of a few seconds of the stream costs
+    little memory (5,000 JointState samples are about 1 MB) and covers the stalls a busy 2-core
+    machine has (docs/bags.md)."""
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
+    return QoSProfile(depth=max(10, math.ceil(rate_hz * cover_s)), history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
 class Diagnostics:
@@ -126,13 +145,22 @@ def arm_exit_watchdog(timeout: float | None = None) -> None:
     faulthandler.dump_traceback_later(EXIT_TIMEOUT if timeout is None else timeout, exit=True)
 
 
-def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | None = None) -> int:
+def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | None = None,
+             drain_s: float = 0.0) -> int:
     """rclpy.init / spin / destroy / shutdown, with Ctrl-C and external shutdown handled.
 
     ``threads=1`` spins a SingleThreadedExecutor: rclpy's multi-threaded executor costs several
     times more per callback, which matters for nodes that take hundreds of messages a second.
     Nodes whose callbacks block (an action server waiting for the arm) ask for more threads.
+
+    ``drain_s > 0`` (the recorder): on SIGINT/SIGTERM the node first takes, for at most
+    ``drain_s`` seconds, the messages DDS has already received and acknowledged for it, until
+    ``node.progress()`` stops moving; only then is it closed. rclpy's own signal handler would
+    shut the context down at once and lose them: a reliable subscriber that lags its publishers
+    holds up to its queue depth of acknowledged samples. A second signal stops the drain.
     """
+    if drain_s > 0:
+        return _run_draining(factory, threads, args, drain_s)
     rclpy.init(args=args if args is not None else sys.argv)
     node = None
     try:
@@ -146,14 +174,83 @@ def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | No
         if not stopped_by_signal(exc):
             raise
     finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()  # the node's own threads stopped, its files (a bag) finished
-        # From here on nothing is lost by ending the process: a middleware deadlock in the
-        # teardown below must not leave it hanging (arm_exit_watchdog).
-        arm_exit_watchdog()
-        if node is not None:
-            node.destroy_node()
-        shutdown_rclpy()
+        _finish(node)
     return 0
+
+
+def _finish(node: Node | None) -> None:
+    if node is not None:
+        close = getattr(node, "close", None)
+        if close is not None:
+            close()  # the node's own threads stopped, its files (a bag) finished
+    # From here on nothing is lost by ending the process: a middleware deadlock in the
+    # teardown below must not leave it hanging (arm_exit_watchdog).
+    arm_exit_watchdog()
+    if node is not None:
+        node.destroy_node()
+    shutdown_rclpy()
+
+
+def _run_draining(factory: Callable[[], Node], threads: int, args: list[str] | None, drain_s: float) -> int:
+    """run_node with our own SIGINT/SIGTERM handling and a drain before close (see run_node)."""
+    import signal
+    import threading
+    import time
+
+    from rclpy.signals import SignalHandlerOptions
+
+    signals = [0]
+    stop = threading.Event()
+
+    def on_signal(_signum, _frame) -> None:
+        signals[0] += 1
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(num_threads=threads)
+        executor.add_node(node)
+        _spin_until(executor, node, stop.is_set)
+        progress = getattr(node, "progress", None)
+        if progress is not None and rclpy.ok():
+            deadline, last, quiet_since = time.monotonic() + drain_s, progress(), time.monotonic()
+            while signals[0] < 2 and rclpy.ok() and time.monotonic() < deadline:
+                _spin_until(executor, node, lambda: True, timeout=0.05)
+                now, value = time.monotonic(), progress()
+                if value != last:
+                    last, quiet_since = value, now
+                elif now - quiet_since >= 0.3:
+                    break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RuntimeError as exc:  # RCLError is a RuntimeError
+        if rclpy.ok():
+            raise
+    finally:
+        try:
+            _finish(node)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    return 0
+
+
+def _spin_until(executor, node: Node, done: Callable[[], bool], timeout: float = 0.1) -> None:
+    """``executor.spin_once`` until ``done()`` (checked after each), surviving callback
+    exceptions as :func:`spin_guarded` does; ``done`` that is always true spins once."""
+    while rclpy.ok():
+        try:
+            executor.spin_once(timeout_sec=timeout)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            raise
+        except Exception as exc:  # noqa: BLE001 - as spin_guarded
+            CALLBACK_ERRORS[0] += 1
+            CALLBACK_ERRORS[1] = f"{type(exc).__name__}: {exc}"[:500]
+            node.get_logger().error(f"unhandled exception in a callback ({CALLBACK_ERRORS[0]} so far); "
+                                    f"the node keeps running:\n{traceback.format_exc()}",
+                                    throttle_duration_sec=1.0)
+        if done():
+            return

@@ -89,6 +89,10 @@ class RecorderConfig:
         return not (self.exclude and re.fullmatch(self.exclude, topic))
 
 
+#: Seconds the recorder may spend, once told to stop, writing the messages it already received.
+DRAIN_S = 5.0
+
+
 class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("recorder")
@@ -146,6 +150,10 @@ class RecorderNode(Node):
             self.bag.write(topic, data, now, sent or now)
         self.received[topic] += 1
 
+    def progress(self) -> int:
+        """Messages written so far (run_node drains until this stops moving)."""
+        return self.bag.message_count
+
     def _flush(self) -> None:
         with self._lock:
             if not self._closed:
@@ -171,7 +179,8 @@ class RecorderNode(Node):
 def main(args: list[str] | None = None) -> int:
     # run_node's single-threaded executor: less overhead per message than the multi-threaded
     # one, which a 1 kHz topic needs (rclpy's EventsExecutor fails with SystemError in Jazzy's wheels).
-    return run_node(RecorderNode, args=args)
+    # On Ctrl-C it first writes what DDS has already acknowledged for it (run_node's drain).
+    return run_node(RecorderNode, args=args, drain_s=DRAIN_S)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from trajectory_msgs.msg import JointTrajectory
 from seqrank_core.robot import JOINT_NAMES
 from seqrank_interfaces.srv import ResetEpisode
 from seqrank_ros.conversions import pose_msg, sec_to_time, time_to_sec, yaw_quat_wxyz
-from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node
+from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node, stream_qos
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_trajectory_limits, urdf_joint_limits
 
@@ -118,16 +118,23 @@ class SimNode(Node):
         self._position_of = {name: i for i, name in enumerate(JOINT_NAMES)}
         self._limits = urdf_joint_limits()
 
-        self._clock_pub = self.create_publisher(Clock, "/clock", 100)
-        self._joint_pub = self.create_publisher(JointState, "/joint_states", 100)
-        self._scaling_pub = self.create_publisher(Float64, "/speed_scaling_state_broadcaster/speed_scaling", 10)
+        # Stream topics keep a few seconds of history, so a stalled subscriber (the recorder)
+        # loses nothing (node_utils.stream_qos). Their wall-clock rate is at most the larger of
+        # their sim-time rate and the publish cap.
+        cfg = self.config
+        cap = cfg.max_publish_rate
+        self._clock_pub = self.create_publisher(Clock, "/clock", stream_qos(max(cfg.clock_rate, cap)))
+        state_qos = stream_qos(max(cfg.joint_state_rate, cap))
+        self._joint_pub = self.create_publisher(JointState, "/joint_states", state_qos)
+        self._scaling_pub = self.create_publisher(Float64, "/speed_scaling_state_broadcaster/speed_scaling", state_qos)
         from geometry_msgs.msg import PoseStamped
-        self._tcp_pub = self.create_publisher(PoseStamped, "/tcp_pose_broadcaster/pose", 10)
-        self._block_pub = self.create_publisher(PoseStamped, "/block_pose", 10)
-        self._target_pub = self.create_publisher(PoseStamped, "/target_pose", 10)
+        self._tcp_pub = self.create_publisher(PoseStamped, "/tcp_pose_broadcaster/pose", state_qos)
+        pose_qos = stream_qos(max(cfg.pose_rate, cap))
+        self._block_pub = self.create_publisher(PoseStamped, "/block_pose", pose_qos)
+        self._target_pub = self.create_publisher(PoseStamped, "/target_pose", pose_qos)
         # Ground truth, sim only: the policy node computes the true task reward from it, as the
         # env does, while acting on the (noisy) /block_pose like a real perception pipeline.
-        self._true_block_pub = self.create_publisher(PoseStamped, "/sim/block_pose_true", 10)
+        self._true_block_pub = self.create_publisher(PoseStamped, "/sim/block_pose_true", pose_qos)
         self._running_pub = self.create_publisher(Bool, "/io_and_status_controller/robot_program_running", LATCHED)
         self.create_subscription(JointTrajectory, JTC_TOPIC, self._on_trajectory, 10)
         self.create_service(Trigger, "/dashboard_client/play", self._on_play)
