@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import deque
+from dataclasses import dataclass
 from typing import ClassVar
 
 from seqrank_core.ranking import AnswerEffect, PreferenceGraph
@@ -38,12 +39,38 @@ __all__ = [
     "ComparisonMethod",
     "InsertionComparison",
     "PairwiseComparison",
+    "RankingView",
     "RootComparison",
     "SequentialComparison",
     "make_method",
 ]
 
 _NO_CHANGE = AnswerEffect(pair_delta=0, conflict=False, redundant=True)
+
+
+@dataclass(frozen=True)
+class RankingView:
+    """What the operator is shown of a ranked list before the next answer (the console's strip).
+
+    ``classes`` is the list, best first, as tie classes of segment ids; the next query's
+    challenger can still be placed at the insertion positions ``lo..hi`` (``lo == 0``: above
+    the best, ``hi == len(classes)``: below the worst), so it is known to rank below every class
+    before ``lo`` and above every class from ``hi`` on. The defender is the representative of
+    class ``(lo + hi) // 2``.
+    """
+
+    classes: tuple[tuple[int, ...], ...]
+    lo: int
+    hi: int
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.lo <= self.hi <= len(self.classes):
+            raise ValueError(f"bracket ({self.lo}, {self.hi}) outside a list of {len(self.classes)} classes")
+
+    @property
+    def defender_rank(self) -> int | None:
+        """Rank (class index) of the next query's defender; None for an empty list."""
+        return (self.lo + self.hi) // 2 if self.classes else None
 
 
 class ComparisonMethod(ABC):
@@ -65,6 +92,11 @@ class ComparisonMethod(ABC):
         """Segment id the next query must use as its challenger, or None (the default): the
         collector draws a fresh segment. Only :class:`InsertionComparison` pins one (the
         segment whose binary search is still open)."""
+        return None
+
+    def ranking_view(self) -> RankingView | None:
+        """The ranked list and the next challenger's open bracket, for display; None (the
+        default) for a method that keeps no list (only :class:`InsertionComparison` has one)."""
         return None
 
     def record(self, defender: int, challenger: int, label: Label) -> AnswerEffect:
@@ -256,6 +288,10 @@ class InsertionComparison(ComparisonMethod):
     def order(self) -> list[int]:
         """The listed segments, best first (tied segments in the order they joined)."""
         return [s for cls in self.ranked for s in cls]
+
+    def ranking_view(self) -> RankingView:
+        lo, hi = self.bracket
+        return RankingView(tuple(tuple(cls) for cls in self.ranked), lo, hi)
 
     def record(self, defender: int, challenger: int, label: Label) -> AnswerEffect:
         effect = super().record(defender, challenger, label)

@@ -16,6 +16,10 @@ drawn from the *current* replay, which the policy has meanwhile refilled; carryi
 root over would keep comparing fresh segments against an ever-better old champion, so most
 challengers would lose and each answer would add only about one pair.
 
+Confirming re-asks (``confirm_fraction`` > 0, off by default): a share of the answers is held
+and the same pair asked again, sides swapped, before the answer enters the ranking
+(``seqrank_core.confirmation``); with 0 the queries and the rng draws are exactly as without.
+
 Persistence: the answer log is the source of truth. ``state_dict()`` is JSON-able (segments
 as lists, model weights base64); ``from_state_dict`` replays the log through the same
 comparison code and rebuilds the trees, closure and counters exactly.
@@ -29,7 +33,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from seqrank_core.comparison import METHODS, ComparisonMethod, make_method
+from seqrank_core.comparison import METHODS, ComparisonMethod, RankingView, make_method
+from seqrank_core.confirmation import CONFIRMED, DECLINED, DISAGREED, confirms, resolve
 from seqrank_core.reward_model import PairDataset, RewardModel, RewardModelConfig, TrainReport
 from seqrank_core.segments import Label, Segment, SegmentConfig, SegmentReplay
 from seqrank_core.teachers import ScriptedTeacher
@@ -58,6 +63,12 @@ class CollectorConfig:
     insertion_max_list: int = 0
     """insertion only: most segments its ranked list keeps, the oldest evicted beyond (0: no
     limit); with ``carry_ranking`` this bounds the list carried across sessions."""
+    confirm_fraction: float = 0.0
+    """Share of the answers (LEFT, RIGHT, EQUAL) held back and asked again, sides swapped, as
+    the next query; the held answer enters the ranking only if the confirmation repeats it, and
+    a contradicting one counts as a conflict and drops the pair (``seqrank_core.confirmation``).
+    0: never (the paper's methods, unchanged); 1: every answer that has room for its
+    confirmation in the session and the feedback budget."""
     train_reward_model: bool = True
     """Train the reward model at the end of each session."""
     reinit_reward_model: bool = False
@@ -97,6 +108,8 @@ class CollectorConfig:
                              f"got {self.insertion_max_list} with method {self.method!r}")
         if self.answers_per_update < 1:
             raise ValueError(f"answers_per_update must be >= 1, got {self.answers_per_update}")
+        if not 0.0 <= self.confirm_fraction <= 1.0:  # also refuses NaN
+            raise ValueError(f"confirm_fraction must be in [0, 1], got {self.confirm_fraction}")
         if not 0.0 <= self.holdout_fraction < 1.0:
             raise ValueError(f"holdout_fraction must be in [0, 1), got {self.holdout_fraction}")
         if self.holdout_by not in ("pair", "session"):
@@ -130,6 +143,10 @@ class Query:
     right: Segment
     defender_side: Label
     session: int
+    confirms: int = 0
+    """Not 0: this query asks the pair of that (held) query again, to confirm its answer."""
+    ranking: RankingView | None = None
+    """The method's ranked list and this challenger's open bracket (insertion; else None)."""
 
 
 @dataclass(frozen=True)
@@ -151,7 +168,7 @@ class Status:
     pair_count: int  #: labelled pairs after augmentation
     efficiency: float  #: pair_count / feedback_count (0 before the first answer)
     segment_count: int  #: segments that entered a ranking
-    conflict_count: int  #: answers that contradicted an existing pair
+    conflict_count: int  #: answers that contradicted an existing pair or the held answer they confirm
     skip_count: int
     equal_count: int
     reward_model_version: int  #: 0 until the first training
@@ -162,6 +179,9 @@ class Status:
     answers_per_update: int
     replay_steps: int
     pending_query_id: int  #: 0 when no query is pending
+    confirm_count: int  #: confirming queries answered (``confirm_fraction``)
+    confirmed_count: int  #: held answers their confirmation repeated (they entered the ranking)
+    held_query_id: int  #: the answer held for its confirmation (0: none)
 
 
 @dataclass(frozen=True)
@@ -184,6 +204,10 @@ class AnswerRecord:
 
 
 _NAN = float("nan")
+#: What a confirming answer did to the held one (``SubmitResult.message``).
+_OUTCOMES = {CONFIRMED: "is confirmed and enters the ranking",
+             DECLINED: "is not confirmed (skip): the pair is dropped",
+             DISAGREED: "is contradicted (a conflict): the pair is dropped"}
 
 
 @dataclass
@@ -241,6 +265,9 @@ class PreferenceCollector:
         self._last_session_start: int | None = None  # _steps_fed when the last finished session began
         self._session_started_at: int | None = None  # _steps_fed when the current session began
         self._skips = self._equals = 0
+        self._held: AnswerRecord | None = None  # an answer waiting for its confirming query
+        self._confirms = self._confirmed = self._disagreements = 0
+        self._last_outcome = ""  # of the last confirmation (confirmation.CONFIRMED, ...)
 
     # ------------------------------------------------------------------ feeding
     def add_transition(
@@ -275,6 +302,8 @@ class PreferenceCollector:
         segment of length H (``query_unavailable_reason`` says why)."""
         if self._pending is not None:
             return self._pending
+        if self._held is not None:
+            return self._confirming_query(self._held)
         if not self.replay.can_sample() or self._schedule_wait():
             return None
         defender_id = self._method.defender()
@@ -303,7 +332,19 @@ class PreferenceCollector:
             self._session_started_at = self._steps_fed
         side = Label.LEFT if self.rng.random() < 0.5 else Label.RIGHT
         left, right = (defender, challenger) if side == Label.LEFT else (challenger, defender)
-        self._pending = Query(self._next_query_id, left, right, side, self._session)
+        self._pending = Query(self._next_query_id, left, right, side, self._session,
+                              ranking=self._method.ranking_view())
+        self._next_query_id += 1
+        return self._pending
+
+    def _confirming_query(self, held: AnswerRecord) -> Query:
+        """The held answer's pair again, sides swapped (no draw: position bias is countered and
+        the rng stream of the other queries is the same as without confirmation)."""
+        defender, challenger = self._segments[held.defender_id], self._segments[held.challenger_id]
+        side = Label.RIGHT if held.defender_side == Label.LEFT else Label.LEFT
+        left, right = (defender, challenger) if side == Label.LEFT else (challenger, defender)
+        self._pending = Query(self._next_query_id, left, right, side, self._session,
+                              confirms=held.query_id, ranking=self._method.ranking_view())
         self._next_query_id += 1
         return self._pending
 
@@ -391,7 +432,8 @@ class PreferenceCollector:
             pending.defender_side, lab, str(source),
         )
         undo = self._undo_point()
-        self._apply(record, train=False)  # trained below, once the answer is safely accepted
+        hold = self._should_hold(record)
+        self._apply(record, train=False, hold=hold)  # trained below, once the answer is safely accepted
         self._pending = None
         if before_accept is not None:
             try:
@@ -402,18 +444,38 @@ class PreferenceCollector:
         if (self._session != undo["session"] and self.config.train_reward_model
                 and self.pair_count > 0):
             self.train_reward_model()  # same pairs and rng draws as training before the session bump
-        return SubmitResult(True, "accepted", self.feedback_count, self.pair_count)
+        message = "accepted"
+        if hold:
+            message = "accepted; held until the next query, the same pair, confirms it"
+        elif pending.confirms:
+            message = f"accepted; the answer to query {pending.confirms} " + _OUTCOMES[self._last_outcome]
+        return SubmitResult(True, message, self.feedback_count, self.pair_count)
+
+    def _should_hold(self, record: AnswerRecord) -> bool:
+        """Whether a new answer waits for a confirming query (``confirm_fraction``). Only when
+        its confirmation fits in the session and the feedback budget, so a session never ends
+        and the budget never runs out with an answer held. Draws from the rng only for a
+        fraction strictly between 0 and 1."""
+        cfg, fraction = self.config, self.config.confirm_fraction
+        if fraction <= 0.0 or self._held is not None or record.label == Label.SKIP:
+            return False
+        if self._session_answers + 2 > cfg.answers_per_update:
+            return False
+        if cfg.feedback_budget and self.feedback_count + 2 > cfg.feedback_budget:
+            return False
+        return fraction >= 1.0 or bool(self.rng.random() < fraction)
 
     def _undo_point(self) -> dict[str, Any]:
         """What ``_roll_back`` needs besides the answer log (which it replays)."""
         return {"answers": len(self._answers), "session": self._session, "pending": self._pending,
+                "held": self._held.query_id if self._held else 0,
                 "steps_fed": self._steps_fed, "session_started_at": self._session_started_at,
                 "last_session_start": self._last_session_start,
                 "session_windows": set(self._session_windows)}
 
     def _roll_back(self, undo: dict[str, Any]) -> None:
         """Undo answers applied after ``undo`` by replaying the log before them."""
-        self.replay_answers(self._answers[: undo["answers"]], session=undo["session"])
+        self.replay_answers(self._answers[: undo["answers"]], session=undo["session"], held=undo["held"])
         self._pending = undo["pending"]
         self._steps_fed = undo["steps_fed"]
         self._session_started_at = undo["session_started_at"]
@@ -423,8 +485,24 @@ class PreferenceCollector:
     def _refuse(self, message: str) -> SubmitResult:
         return SubmitResult(False, message, self.feedback_count, self.pair_count)
 
-    def _apply(self, record: AnswerRecord, train: bool, count_sessions: bool = True) -> None:
-        self._method.record(record.defender_id, record.challenger_id, record.relative_label())
+    def _apply(self, record: AnswerRecord, train: bool, count_sessions: bool = True,
+               hold: bool = False) -> None:
+        held = self._held
+        if held is not None:  # the confirming answer decides what enters (confirmation.resolve)
+            if not confirms(held, record):
+                raise ValueError(f"query {record.query_id} should confirm the answer to query "
+                                 f"{held.query_id} (the same pair), but pairs segments "
+                                 f"{record.defender_id} and {record.challenger_id}")
+            label, self._last_outcome = resolve(held.relative_label(), record.relative_label())
+            self._method.record(held.defender_id, held.challenger_id, label)
+            self._held = None
+            self._confirms += 1
+            self._confirmed += self._last_outcome == CONFIRMED
+            self._disagreements += self._last_outcome == DISAGREED
+        elif hold:
+            self._held = record  # enters the ranking only once confirmed
+        else:
+            self._method.record(record.defender_id, record.challenger_id, record.relative_label())
         self._answers.append(record)
         for segment_id in (record.defender_id, record.challenger_id):
             seg = self._segments.get(segment_id)  # already there live; rebuilt when replaying
@@ -437,6 +515,9 @@ class PreferenceCollector:
             self._end_session(train)
 
     def _end_session(self, train: bool) -> None:
+        if self._held is not None:  # _should_hold leaves room for the confirmation in the session
+            raise ValueError(f"session {self._session} cannot end with the answer to query "
+                             f"{self._held.query_id} waiting for its confirmation")
         if train and self.config.train_reward_model and self.pair_count > 0:
             self.train_reward_model()
         self._session += 1
@@ -572,7 +653,7 @@ class PreferenceCollector:
             pair_count=self.pair_count,
             efficiency=self.pair_count / n if n else 0.0,
             segment_count=self._past_segments + len(self._method.graph),
-            conflict_count=self._past_conflicts + self._method.graph.conflict_count,
+            conflict_count=self._past_conflicts + self._method.graph.conflict_count + self._disagreements,
             skip_count=self._skips,
             equal_count=self._equals,
             reward_model_version=self.reward_model_version,
@@ -583,29 +664,44 @@ class PreferenceCollector:
             answers_per_update=self.config.answers_per_update,
             replay_steps=self.replay.n_steps,
             pending_query_id=self._pending.query_id if self._pending else 0,
+            confirm_count=self._confirms,
+            confirmed_count=self._confirmed,
+            held_query_id=self._held.query_id if self._held else 0,
         )
 
     # ------------------------------------------------------------- persistence
-    def replay_answers(self, answers: list[AnswerRecord], session: int | None = None) -> None:
+    def replay_answers(self, answers: list[AnswerRecord], session: int | None = None,
+                       held: int = 0) -> None:
         """Rebuild rankings, closure and counters from an answer log (no training; the
         reward model is restored from its bytes). Every referenced segment must be known.
 
         Session boundaries follow the log (each record's ``session``), so answers given under
         another ``answers_per_update`` are never regrouped; ``session`` is the session the
         collector was in after the last answer (None: close it if the last answer filled it).
+        Confirmations are read from the log whatever ``confirm_fraction`` is now: a record
+        followed by one with the same pair was held, and ``held`` names the last record when it
+        still waits for its confirmation (``session_state()["held_query_id"]``).
         """
         missing = {i for a in answers for i in (a.defender_id, a.challenger_id)} - set(self._segments)
         if missing:
             raise ValueError(f"answer log references unknown segments {sorted(missing)[:10]}")
+        if held and (not answers or answers[-1].query_id != held):
+            raise ValueError(f"the held answer {held} is not the last one of the answer log")
         self._reset_ranking()
         self._answers = []
-        for record in answers:
+        for i, record in enumerate(answers):
             if record.session < self._session:
                 raise ValueError(f"answer log out of order: query {record.query_id} of session "
                                  f"{record.session} follows session {self._session}")
             while self._session < record.session:
                 self._end_session(train=False)
-            self._apply(record, train=False, count_sessions=False)
+            if self._held is None and i + 1 < len(answers):
+                hold = confirms(record, answers[i + 1]) and record.label != Label.SKIP
+            else:
+                hold = self._held is None and record.query_id == held
+            self._apply(record, train=False, count_sessions=False, hold=hold)
+        if held and self._held is None:
+            raise ValueError(f"the held answer {held} is already confirmed in the answer log")
         if session is None:
             if self._session_answers >= self.config.answers_per_update:
                 self._end_session(train=False)
@@ -623,13 +719,14 @@ class PreferenceCollector:
             "pending": None if p is None else {
                 "query_id": p.query_id, "left_id": p.left.segment_id,
                 "right_id": p.right.segment_id, "defender_side": int(p.defender_side),
-                "session": p.session,
+                "session": p.session, "confirms": p.confirms,
             },
             "steps_fed": self._steps_fed,
             "session_started_at": self._session_started_at,
             "last_session_start": self._last_session_start,
             "session": self._session,
             "session_answers": self._session_answers,
+            "held_query_id": self._held.query_id if self._held else 0,
             "feedback_count": self.feedback_count,
             "reward_model_version": self.reward_model_version,
         }
@@ -666,7 +763,7 @@ class PreferenceCollector:
             AnswerRecord(**{**a, "defender_side": Label(a["defender_side"]), "label": Label(a["label"])})
             for a in state["answers"]
         ]
-        obj.replay_answers(answers, session=state.get("session"))
+        obj.replay_answers(answers, session=state.get("session"), held=int(state.get("held_query_id") or 0))
         obj._next_query_id = int(state["next_query_id"])
         obj._steps_fed = int(state.get("steps_fed", 0))
         obj._session_started_at = state.get("session_started_at")
@@ -680,7 +777,8 @@ class PreferenceCollector:
         if p is not None:
             obj._pending = Query(
                 int(p["query_id"]), obj._segments[p["left_id"]], obj._segments[p["right_id"]],
-                Label(p["defender_side"]), int(p["session"]),
+                Label(p["defender_side"]), int(p["session"]), confirms=int(p.get("confirms", 0)),
+                ranking=obj._method.ranking_view(),
             )
             for seg in (obj._pending.left, obj._pending.right):
                 obj._session_windows.add((seg.episode, seg.start_step))

@@ -111,6 +111,14 @@ class TrainConfig:
     to the value of having ended the episode."""
     carry_ranking: bool = False
     """Keep the ranking tree across sessions (default: a fresh tree per session, as the paper)."""
+    insertion_max_list: int = 0
+    """insertion only: most segments its ranked list keeps, the oldest evicted beyond (0: no
+    limit); with ``carry_ranking`` the bounded list carried across sessions
+    (``CollectorConfig.insertion_max_list``)."""
+    confirm_fraction: float = 0.0
+    """Share of the answers held and asked again (sides swapped) before they enter the ranking;
+    a contradicting confirmation is a counted conflict and drops the pair (0: never, the paper;
+    ``CollectorConfig.confirm_fraction``)."""
     holdout_fraction: float = 0.1
     """Fraction of labelled pairs held out to report the reward model's held-out accuracy."""
     holdout_by: str = "pair"
@@ -211,6 +219,8 @@ class TrainConfig:
             session_interval=self.feedback_interval,
             feedback_budget=self.feedback_budget,
             carry_ranking=self.carry_ranking,
+            insertion_max_list=self.insertion_max_list,
+            confirm_fraction=self.confirm_fraction,
             holdout_fraction=self.holdout_fraction,
             holdout_by=self.holdout_by,
             stop_on=self.stop_on,

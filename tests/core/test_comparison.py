@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from seqrank_core.comparison import METHODS, InsertionComparison, RootComparison, make_method
+from seqrank_core.comparison import METHODS, InsertionComparison, RankingView, RootComparison, make_method
 from seqrank_core.efficiency import best_case_pairs, run_trial, worst_case_pairs
 from seqrank_core.preferences import CollectorConfig, PreferenceCollector
 from seqrank_core.reward_model import RewardModelConfig
@@ -292,3 +292,24 @@ def test_carried_list_is_bounded_across_sessions() -> None:
         q = fresh.get_query()
         assert fresh.submit(q.query_id, Label.LEFT).accepted
     assert fresh.status().session_index == 1 and len(fresh.method.graph) == 2
+
+
+def test_only_insertion_shows_a_ranking_view_with_the_open_bracket() -> None:
+    for name in ("pairwise", "sequential", "root"):
+        m = make_method(name)
+        m.record(0, 1, Label.LEFT)
+        assert m.ranking_view() is None
+    m = make_method("insertion")
+    view = m.ranking_view()
+    assert view == RankingView((), 0, 0) and view.defender_rank is None  # the first query
+    m.record(0, 1, Label.LEFT)  # list [0, 1]
+    m.record(1, 2, Label.EQUAL)  # 2 joins 1's class
+    view = m.ranking_view()  # a fresh challenger: every position is open
+    assert view == RankingView(((0,), (1, 2)), 0, 2) and view.classes[view.defender_rank][0] == m.defender()
+    m.record(m.defender(), 3, Label.LEFT)  # 3 ranks below 1: bracket [2, 2) closes, placed last
+    m.record(m.defender(), 4, Label.RIGHT)  # 4 above class 1 of [0], [1, 2], [3]: bracket (0, 1)
+    view = m.ranking_view()
+    assert view.classes == ((0,), (1, 2), (3,)) and (view.lo, view.hi) == m.bracket == (0, 1)
+    assert view.classes[view.defender_rank][0] == m.defender() == 0
+    with pytest.raises(ValueError, match="bracket"):
+        RankingView(((0,),), 1, 2)

@@ -350,3 +350,88 @@ def test_a_store_without_next_states_is_refused_for_the_transition_model(tmp_pat
         with pytest.raises(ConfigMismatchError, match="reward.inputs:=state_action"):
             store.open_collector(OBS_DIM, 8, potential, np.random.default_rng(0))
     assert path.read_bytes() == before
+
+
+def _confirm_config(method: str = "root", n: int = 6, fraction: float = 1.0) -> CollectorConfig:
+    return replace(_config(method, n), confirm_fraction=fraction, train_reward_model=False)
+
+
+@pytest.mark.parametrize("method", ["root", "insertion"])
+def test_a_held_answer_waits_for_its_confirmation_across_restarts(tmp_path: Path, method: str) -> None:
+    """Crash after the held answer (no confirming query yet), then after the confirming query was
+    stored: the same query is asked, and the answer enters only once it is confirmed."""
+    path = label_store_path(tmp_path)
+    with LabelStore(path) as store:
+        c, _ = store.open_collector(OBS_DIM, 8, _confirm_config(method), np.random.default_rng(0))
+        _feed(c)
+        _answer(store, c, [Label.LEFT, Label.RIGHT], [])  # the first answer, confirmed
+        q = store.get_query(c)
+        assert store.submit(c, q.query_id, Label.LEFT, "test").accepted  # held
+        pairs = c.labelled_pairs()
+    with LabelStore(path) as store:  # restart 1: nothing pending, one answer held
+        r, _ = store.open_collector(OBS_DIM, 8, _confirm_config(method), np.random.default_rng(0))
+        assert r.status().held_query_id == q.query_id and r.labelled_pairs() == pairs
+        again = store.get_query(r)
+        assert again.confirms == q.query_id
+        assert (again.left.segment_id, again.right.segment_id) == (q.right.segment_id, q.left.segment_id)
+    with LabelStore(path) as store:  # restart 2: the confirming query itself is served again
+        r, changed = store.open_collector(OBS_DIM, 8, _confirm_config(method, fraction=0.0),
+                                          np.random.default_rng(0))
+        assert changed == ["confirm_fraction"]  # a new fraction does not reinterpret the log
+        served = store.get_query(r)
+        assert (served.query_id, served.confirms, served.defender_side) == (
+            again.query_id, q.query_id, again.defender_side)
+        assert served.ranking == again.ranking
+        assert store.submit(r, served.query_id, Label.RIGHT, "test").accepted  # agrees (sides swapped)
+        assert r.status().held_query_id == 0 and r.status().confirmed_count == 2
+        confirmed = r.labelled_pairs()
+    assert len(confirmed) > len(pairs)
+    with LabelStore(path) as store:  # and the resolved answer replays the same
+        back, _ = store.open_collector(OBS_DIM, 8, _confirm_config(method), np.random.default_rng(0))
+    assert back.labelled_pairs() == confirmed and back.status().held_query_id == 0
+
+
+@given(method=st.sampled_from(["root", "sequential", "pairwise", "insertion"]),
+       labels=st.lists(st.sampled_from([1, 2, 3, 4]), min_size=1, max_size=16),
+       fraction=st.sampled_from([0.5, 1.0]), resume_fraction=st.sampled_from([0.0, 0.5, 1.0]))
+@settings(max_examples=20, deadline=None)
+def test_any_answer_sequence_with_confirmation_resumes_the_same(method, labels, fraction, resume_fraction) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = label_store_path(tmp)
+        with LabelStore(path) as store:
+            c, _ = store.open_collector(OBS_DIM, 8, _confirm_config(method, 5, fraction), np.random.default_rng(0))
+            _feed(c, episodes=20)
+            _answer(store, c, labels, [])
+        with LabelStore(path) as store:
+            r, _ = store.open_collector(OBS_DIM, 8, _confirm_config(method, 5, resume_fraction),
+                                        np.random.default_rng(0))
+            _same_state(c, r)
+            for name in ("confirm_count", "confirmed_count", "held_query_id"):
+                assert getattr(r.status(), name) == getattr(c.status(), name), name
+            if c.status().held_query_id:  # the confirming query comes next, after the restart too
+                mine, theirs = c.get_query(), store.get_query(r)
+                assert (theirs.query_id, theirs.confirms, theirs.left.segment_id) == (
+                    mine.query_id, mine.confirms, mine.left.segment_id)
+
+
+def test_a_failed_write_of_a_held_or_confirming_answer_changes_nothing(tmp_path: Path) -> None:
+    """The write fails for the held answer, then for its confirmation: each time the collector is
+    exactly as before (held answer, pending confirming query), and the retry goes in once."""
+    store = LabelStore(label_store_path(tmp_path))
+    c, _ = store.open_collector(OBS_DIM, 8, _confirm_config(), np.random.default_rng(0))
+    _feed(c)
+
+    def broken(_conn, _collector):
+        raise RuntimeError("state exploded")
+
+    for label in (Label.LEFT, Label.RIGHT):  # held, then its agreeing confirmation
+        q = store.get_query(c)
+        before = (c.labelled_pairs(), c.status(), c.answers, c.pending_query, set(c._session_windows))
+        store._put_state = broken
+        assert not store.submit(c, q.query_id, label, "test").accepted
+        del store._put_state
+        assert (c.labelled_pairs(), c.status(), c.answers, c.pending_query, set(c._session_windows)) == before
+        assert store.submit(c, q.query_id, label, "test").accepted
+    s = c.status()
+    assert (s.feedback_count, s.confirmed_count, s.held_query_id, s.pair_count) == (2, 1, 0, 1)
+    store.close()

@@ -247,3 +247,22 @@ def test_the_env_worker_runs_the_same_pushes(tmp_path: Path) -> None:
     learning = train(_config(tmp_path / "c", env_worker=True, reward="true", steps=900), env_factory=PointPushEnv,
                      progress=False)
     assert learning["summary"]["final_success_rate"] >= 0.5
+
+
+def test_a_run_with_confirming_re_asks_and_a_carried_bounded_list(tmp_path: Path) -> None:
+    """``--confirm-fraction`` and ``--insertion-max-list`` reach the collector; the loop answers
+    the confirming queries like any other, sessions keep their N answers and the budget holds."""
+    config = _config(tmp_path, steps=400, method="insertion", carry_ranking=True, insertion_max_list=6,
+                     confirm_fraction=1.0, answers_per_session=6, feedback_budget=18, teacher="mistake",
+                     teacher_eps_mistake=0.3, eval_interval=0, checkpoint_interval=0, final_eval_episodes=2)
+    collector = config.collector_config()
+    assert (collector.confirm_fraction, collector.insertion_max_list, collector.carry_ranking) == (1.0, 6, True)
+    seen = {}
+    metrics = train(config, env_factory=PointPushEnv, progress=False,
+                    on_step=lambda step, learner, service: seen.update(status=service.status(),
+                                                                       order=service.collector.method.order()))
+    s = seen["status"]
+    assert metrics["summary"]["answers"] == s.feedback_count == 18 and s.session_index == 3
+    assert s.confirm_count == 3 * 3 and s.held_query_id == 0  # 6 answers a session: 3 held, 3 confirming
+    assert s.conflict_count == s.confirm_count - s.confirmed_count  # a 0.3 flip rate disagrees often
+    assert len(seen["order"]) <= 6

@@ -16,3 +16,11 @@ preference:
     # The transition reward model, as `seqrank train` (docs/benchmarks.md has the measurement);
     # `reward.inputs: state_action` is the paper's state-action model.
     reward.inputs: potential
+    # Off by default, so the methods are the paper's (docs/seqrank.md): confirm_fraction holds that
+    # share of the answers and asks the same pair again, sides swapped, before it enters the
+    # ranking (a contradicting confirmation is a counted conflict and drops the pair);
+    # carry_ranking keeps the ranking across sessions, and insertion_max_list bounds insertion's
+    # carried list, evicting the oldest segment.
+    confirm_fraction: 0.0
+    carry_ranking: false
+    insertion_max_list: 0

@@ -11,13 +11,14 @@ id seen twice (a bag that also holds a replay, overlapping splits) counts once.
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from rclpy.serialization import deserialize_message
 from seqrank_interfaces.msg import Preference, Query
 
 from seqrank_core.comparison import ComparisonMethod, make_method
+from seqrank_core.confirmation import confirms, resolve
 from seqrank_core.preferences import AnswerRecord
 from seqrank_core.reward_model import PairDataset
 from seqrank_core.segments import Label, Segment
@@ -78,16 +79,26 @@ def load_answers(bag: str | Path, allow_truncated: bool = False) -> BagPreferenc
 
 def _replay(answers: list[AnswerRecord], method: str, carry_ranking: bool) -> list[tuple[int, int, float]]:
     """Pairs of the answers replayed through ``method``, a fresh ranking per session unless
-    ``carry_ranking`` (mirrors ``PreferenceCollector``'s session handling)."""
+    ``carry_ranking`` (mirrors ``PreferenceCollector``'s session handling). An answer followed
+    by a confirming one (the same pair again, ``seqrank_core.confirmation``) enters as the two
+    resolve it; a held answer whose confirmation the bag does not hold enters as it is."""
     pairs: list[tuple[int, int, float]] = []
     current: ComparisonMethod | None = None
     session = None
-    for a in answers:
+    held: AnswerRecord | None = None
+    for i, a in enumerate(answers):
         if current is None or (a.session != session and not carry_ranking):
             if current is not None:
                 pairs.extend(current.graph.pairs())
             current, session = make_method(method), a.session
-        current.record(a.defender_id, a.challenger_id, a.relative_label())
+        if held is not None:
+            label, _ = resolve(held.relative_label(), _confirmation(held, a).relative_label())
+            current.record(held.defender_id, held.challenger_id, label)
+            held = None
+        elif i + 1 < len(answers) and a.label != Label.SKIP and _confirmation(a, answers[i + 1]):
+            held = a
+        else:
+            current.record(a.defender_id, a.challenger_id, a.relative_label())
     if current is not None:
         pairs.extend(current.graph.pairs())
     return pairs
@@ -116,10 +127,25 @@ def rebuild_pairs(prefs: BagPreferences, method: str = "auto", carry_ranking: bo
     raise ValueError("the recorded answers follow no comparison method: " + "; ".join(errors))
 
 
+def _confirmation(held: AnswerRecord, answer: AnswerRecord) -> AnswerRecord | None:
+    """``answer`` as the confirmation of ``held`` (the same pair again), or None. A pairwise
+    query names no defender, so its confirmation (sides swapped) comes back with defender and
+    challenger swapped: it is turned round (the label as submitted keeps its meaning)."""
+    if confirms(held, answer):
+        return answer
+    side = Label.LEFT if answer.defender_side == Label.RIGHT else Label.RIGHT
+    turned = replace(answer, defender_id=answer.challenger_id, challenger_id=answer.defender_id,
+                     defender_side=side)
+    return turned if confirms(held, turned) else None
+
+
 def _all_fresh(answers: list[AnswerRecord]) -> bool:
-    """Whether no segment appears in two answers of one session (pairwise queries)."""
+    """Whether no segment appears in two answers of one session (pairwise queries; a
+    confirming answer asks its held answer's pair again and is not counted)."""
     seen: set[tuple[int, int]] = set()
-    for a in answers:
+    for i, a in enumerate(answers):
+        if i and answers[i - 1].label != Label.SKIP and _confirmation(answers[i - 1], a):
+            continue
         for sid in (a.defender_id, a.challenger_id):
             if (a.session, sid) in seen:
                 return False
