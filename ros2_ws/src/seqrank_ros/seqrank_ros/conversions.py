@@ -10,6 +10,7 @@ from geometry_msgs.msg import Pose, PoseStamped
 from seqrank_interfaces.msg import Segment as SegmentMsg
 from seqrank_interfaces.msg import Transition
 
+from seqrank_core.comparison import RankingView
 from seqrank_core.segments import Segment
 
 # Bounds a message must respect before it reaches the core (fuzzed input stops here).
@@ -71,6 +72,16 @@ def segment_from_msg(msg: SegmentMsg) -> Segment:
                    actions=actions, true_rewards=rewards, n_absorbing=int(msg.n_absorbing),
                    next_observation=next_obs if next_obs.size else None,
                    joint_positions=joints.reshape(length, 6) if joints.size and np.all(np.isfinite(joints)) else None)
+
+
+def ranking_to_msg(msg, view: RankingView | None) -> None:
+    """Fill a Query message's (or GetQuery response's) ``ranking``, ``ranking_rank`` and
+    ``bracket_lo``/``bracket_hi`` from a core :class:`RankingView` (None: left empty)."""
+    if view is None:
+        return
+    msg.ranking = [int(s) for cls in view.classes for s in cls]
+    msg.ranking_rank = [rank for rank, cls in enumerate(view.classes) for _ in cls]
+    msg.bracket_lo, msg.bracket_hi = int(view.lo), int(view.hi)
 
 
 def joint_positions_by_name(msg) -> np.ndarray | None:

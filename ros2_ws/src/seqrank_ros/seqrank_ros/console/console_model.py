@@ -165,6 +165,90 @@ class ShownSegment:
 
 
 @dataclass(frozen=True)
+class ShownRanking:
+    """Insertion's ranked list as the console's strip shows it, before the pending answer.
+
+    ``classes`` are the tie classes, best first (segment ids); the challenger can still be
+    placed at the positions ``lo..hi``: it ranks below every class before ``lo`` and above
+    every class from ``hi`` on. The defender is the first segment of class ``(lo + hi) // 2``.
+    """
+
+    classes: tuple[tuple[int, ...], ...]
+    lo: int
+    hi: int
+
+    MAX_ENTRIES = 100_000
+
+    @classmethod
+    def from_msg(cls, msg) -> "ShownRanking | None":
+        """From a Query message or GetQuery response (``ranking``, ``ranking_rank``,
+        ``bracket_lo``, ``bracket_hi``); None when it carries no list (every method but
+        insertion); raises ValueError when the fields do not describe a ranked list."""
+        ids = [int(i) for i in getattr(msg, "ranking", ())]
+        ranks = [int(r) for r in getattr(msg, "ranking_rank", ())]
+        lo, hi = int(getattr(msg, "bracket_lo", 0)), int(getattr(msg, "bracket_hi", 0))
+        if not ids and str(msg.method) != "insertion":
+            return None
+        if len(ids) > cls.MAX_ENTRIES or len(ranks) != len(ids):
+            raise ValueError(f"query {msg.query_id}: {len(ids)} ranked segments with {len(ranks)} ranks")
+        classes: list[list[int]] = []
+        for sid, rank in zip(ids, ranks):
+            if rank == len(classes):
+                classes.append([sid])
+            elif rank == len(classes) - 1:
+                classes[-1].append(sid)
+            else:
+                raise ValueError(f"query {msg.query_id}: ranks must count up from 0 in steps of one, got {ranks[:20]}")
+        if len(set(ids)) != len(ids) or not 0 <= lo <= hi <= len(classes):
+            raise ValueError(f"query {msg.query_id}: bracket {lo}..{hi} of a list of {len(classes)} ranks "
+                             "(or a segment listed twice)")
+        return cls(tuple(tuple(c) for c in classes), lo, hi)
+
+    @property
+    def defender_rank(self) -> int | None:
+        return (self.lo + self.hi) // 2 if self.classes else None
+
+    def to_json(self, challenger: int) -> dict:
+        """The page's strip: ranks as lists of segment ids, the bracket, defender and challenger."""
+        return {"classes": [list(c) for c in self.classes], "lo": self.lo, "hi": self.hi,
+                "defender_rank": self.defender_rank, "challenger": challenger}
+
+    def strip_text(self, max_cells: int = 15) -> str:
+        """One line for the terminal UI: ``[1] [2] |[3] <D> [5]| [6]`` with the open bracket
+        between bars and the defender's rank in angle brackets; long lists are cut with '...'."""
+        n = len(self.classes)
+        if n == 0:
+            return "ranking: empty; this answer starts the list"
+        mid = self.defender_rank
+        keep = set(range(0, 2)) | set(range(n - 2, n)) | set(range(self.lo - 1, self.lo + 2)) \
+            | set(range(mid - 1, mid + 2)) | set(range(self.hi - 2, self.hi + 1))
+        if n <= max_cells:
+            keep = set(range(n))
+        cells, last = [], -1
+        for k in range(n + 1):
+            if k == self.lo:
+                cells.append("|")
+            if k == self.hi:
+                cells.append("|")
+            if k == n or k not in keep:
+                continue
+            if last >= 0 and k > last + 1:
+                cells.append("...")
+            cells.append(f"<{k + 1}>" if k == mid else f"[{k + 1}]")
+            last = k
+        return f"ranking: {' '.join(cells)}   challenger {self.position_text()}"
+
+    def position_text(self) -> str:
+        """Where the challenger stands, in ranks counted from 1 (the page says the same)."""
+        n, lo, hi = len(self.classes), self.lo, self.hi
+        if n == 0:
+            return "starts the list"
+        where = ("anywhere in the list" if (lo, hi) == (0, n) else f"above rank {hi + 1}" if lo == 0
+                 else f"below rank {lo}" if hi == n else f"below rank {lo}, above rank {hi + 1}")
+        return f"{where}: {hi - lo + 1} of {n + 1} places left"
+
+
+@dataclass(frozen=True)
 class ConsoleQuery:
     """A pending query: the two segments, which side defends, and when the console learnt of it."""
 
@@ -177,6 +261,10 @@ class ConsoleQuery:
     session: int
     received: float = field(default_factory=time.time, compare=False)
     """Wall time (s since the epoch) the console received it; the page reports its latency."""
+    confirms: int = 0
+    """Not 0: the query asks the pair of that query again, to confirm its held answer."""
+    ranking: ShownRanking | None = None
+    """Insertion's ranked list and the challenger's open bracket (None for the other methods)."""
 
     @classmethod
     def from_msg(cls, msg) -> "ConsoleQuery | None":
@@ -187,13 +275,20 @@ class ConsoleQuery:
         if defender not in DEFENDER_SIDES:
             raise ValueError(f"query {msg.query_id}: unknown defender {defender}")
         return cls(int(msg.query_id), ShownSegment.from_msg(msg.left), ShownSegment.from_msg(msg.right),
-                   defender, str(msg.method), int(msg.session))
+                   defender, str(msg.method), int(msg.session),
+                   confirms=int(getattr(msg, "confirms_query_id", 0)), ranking=ShownRanking.from_msg(msg))
+
+    @property
+    def challenger(self) -> ShownSegment:
+        """The side that is not the defender (the right one when there is none)."""
+        return self.left if DEFENDER_SIDES[self.defender] == "right" else self.right
 
     def to_json(self, clip) -> dict:
         """``clip(segment) -> dict | None`` says where the page finds each clip and its layout."""
         return {"available": True, "query_id": self.query_id, "method": self.method,
                 "session": self.session, "defender": DEFENDER_SIDES[self.defender],
-                "received": self.received,
+                "received": self.received, "confirms": self.confirms,
+                "ranking": None if self.ranking is None else self.ranking.to_json(self.challenger.segment_id),
                 "left": self.left.to_json(clip(self.left)),
                 "right": self.right.to_json(clip(self.right))}
 

@@ -104,6 +104,11 @@ def render_query(query: ConsoleQuery, status: dict, cols: int = 34, rows: int = 
 
     lines = [f"query {query.query_id}   {query.method} comparison, session {query.session}   "
              + _status_line(status), ""]
+    if query.confirms:
+        lines[-1] = (f"asked again: the pair of query {query.confirms}, sides swapped; that answer "
+                     "enters the ranking only if this one agrees")
+    if query.ranking is not None:
+        lines.append(query.ranking.strip_text())
     lines.append(f" {titles[0]:<{cols + 2}}  {titles[1]}")
     border = "+" + "-" * cols + "+"
     lines.append(f"{border}  {border}")
@@ -121,8 +126,10 @@ def _status_line(status: dict) -> str:
     if "feedback_count" not in status:
         return ""
     model = status.get("reward_model_version") or 0
+    conflicts = status.get("conflict_count") or 0
     return (f"answers {status['feedback_count']} -> pairs {status['pair_count']} "
-            f"(x{status.get('efficiency') or 0:.2f}), reward model v{model}")
+            f"(x{status.get('efficiency') or 0:.2f}), reward model v{model}"
+            + (f", conflicts {conflicts}" if conflicts else ""))
 
 
 class TerminalConsole:

@@ -28,7 +28,7 @@ from seqrank_core.segments import Label, SegmentConfig
 from seqrank_core.task import N_ACTIONS, OBS_DIM
 from seqrank_interfaces.msg import Preference, Query, RewardModel, Transition
 from seqrank_interfaces.srv import GetQuery, GetStatus, SubmitPreference
-from seqrank_ros.conversions import segment_to_msg, transition_from_msg
+from seqrank_ros.conversions import ranking_to_msg, segment_to_msg, transition_from_msg
 from seqrank_ros import names
 from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node
 from seqrank_ros.params import declare_config
@@ -210,6 +210,8 @@ class PreferenceNode(Node):
         msg.defender = self._defender(query)
         msg.method = self.method
         msg.session = query.session
+        msg.confirms_query_id = query.confirms
+        ranking_to_msg(msg, query.ranking)
 
     def _diagnostics(self):
         s = self.service.status()

@@ -121,6 +121,47 @@ function tick() {
 }
 setInterval(tick, FRAME_MS);
 
+// -- the ranked strip (insertion) ----------------------------------------------------------
+// One cell per rank (tied segments share one), best first. Ranks inside the challenger's open
+// bracket are shaded, the defender's rank is outlined, and a bar marks each end of the
+// bracket; a long list keeps its ends, the bracket's edges and the defender, with gaps.
+function positionText(r) {
+  const n = r.classes.length, lo = r.lo, hi = r.hi;
+  if (!n) return "the list starts with this answer";
+  const where = lo === 0 && hi === n ? "anywhere in the list" : lo === 0 ? `above rank ${hi + 1}`
+    : hi === n ? `below rank ${lo}` : `below rank ${lo}, above rank ${hi + 1}`;
+  return `${where}: ${hi - lo + 1} of ${n + 1} places left`;
+}
+
+function drawRanking(query) {
+  const box = $("ranking");
+  const r = query.ranking;
+  box.hidden = !r;
+  if (!r) return;
+  const strip = $("ranking-strip");
+  strip.replaceChildren();
+  const n = r.classes.length, mid = r.defender_rank;
+  const keep = new Set();
+  const add = (a, b) => { for (let k = Math.max(0, a); k < Math.min(n, b); k++) keep.add(k); };
+  if (n <= 24) add(0, n); else { add(0, 2); add(n - 2, n); add(r.lo - 1, r.lo + 2); add(mid - 1, mid + 2); add(r.hi - 2, r.hi + 1); }
+  const cell = (cls, text) => { const li = document.createElement("li"); li.className = cls; li.textContent = text; strip.append(li); return li; };
+  let last = -1;
+  for (let k = 0; k <= n; k++) {
+    if (k === r.lo) cell("slot", "|").dataset.edge = "lo";
+    if (k === r.hi) cell("slot", "|").dataset.edge = "hi";
+    if (k === n || !keep.has(k)) continue;
+    if (last >= 0 && k > last + 1) cell("gap", "\u2026");
+    const li = cell("rank", String(k + 1));
+    li.classList.toggle("open", k >= r.lo && k < r.hi);
+    li.classList.toggle("defender", k === mid);
+    li.dataset.rank = String(k);
+    li.dataset.segments = r.classes[k].join(" ");
+    li.title = `rank ${k + 1}: segment${r.classes[k].length > 1 ? "s" : ""} ${r.classes[k].join(", ")}`;
+    last = k;
+  }
+  $("ranking-caption").textContent = `challenger (segment ${r.challenger}) ${positionText(r)}`;
+}
+
 // -- queries --------------------------------------------------------------------------------
 function caption(side) {
   const pushes = side.actions.map((a) => HEADINGS[a]).join("");
@@ -150,7 +191,8 @@ async function show(query) {
     article.dataset.segmentId = side.segment_id;
     const badge = article.querySelector(".badge");
     badge.hidden = !defender;
-    badge.textContent = query.method === "root" ? "defender: current best" : "defender";
+    badge.textContent = query.method === "root" ? "defender: current best"
+      : query.ranking && query.ranking.classes.length ? `defender: rank ${query.ranking.defender_rank + 1}` : "defender";
     drawPlot(article.querySelector(".plot"), side, toPx);
     article.querySelector(".caption").textContent = caption(side);
   }
@@ -158,6 +200,12 @@ async function show(query) {
   afterId = query.query_id;
   step = 0;
   tick();
+  drawRanking(query);
+  const note = $("confirm-note");
+  note.hidden = !query.confirms;
+  note.textContent = query.confirms ? `Asked again: the pair of query ${query.confirms}, sides swapped. ` +
+    "That answer enters the ranking only if this one agrees." : "";
+  document.body.dataset.confirms = String(query.confirms || 0);
   $("query-label").textContent = `query ${query.query_id}`;
   $("method").textContent = `${query.method} comparison, session ${query.session}`;
   document.body.dataset.queryId = String(query.query_id);
@@ -272,6 +320,7 @@ async function pollStatus() {
       $("st-accuracy").textContent = `${fmt(s.reward_train_accuracy)} / ${fmt(s.reward_heldout_accuracy)}`;
       $("st-session").textContent = `${s.session} (${s.session_feedback} of ${s.answers_per_session} answers)`;
       $("st-tree").textContent = s.method === "root" ? `${s.tree_size} segments, root ${s.root_segment_id}` : `${s.tree_size} segments`;
+      $("st-conflicts").textContent = s.conflict_count;
       drawCounts(s);
       drawSpark(s.history);
     }
