@@ -45,6 +45,7 @@ from seqrank_core.comparison import METHODS, make_method
 from seqrank_core.segments import Label
 
 __all__ = [
+    "BurdenResult",
     "EfficiencyResult",
     "best_case_pairs",
     "coin_model_pairs",
@@ -52,6 +53,7 @@ __all__ = [
     "insertion_pairs",
     "paper_pairs",
     "segments_needed",
+    "simulate_burden",
     "simulate_efficiency",
     "worst_case_pairs",
 ]
@@ -236,9 +238,11 @@ class EfficiencyResult:
         return asdict(self)
 
 
-def run_trial(method: str, values: np.ndarray, feedback: int) -> int:
+def run_trial(method: str, values: np.ndarray, feedback: int,
+              trace: list[tuple[int, int]] | None = None) -> int:
     """Run the comparison code once against a noiseless oracle over ``values`` (segment
-    ``k``'s value is ``values[k]``; fresh segments come in id order). Returns the pairs."""
+    ``k``'s value is ``values[k]``; fresh segments come in id order). Returns the pairs;
+    ``trace`` (when given) receives the (defender, challenger) of every query in order."""
     comparison = make_method(method)
     next_fresh = 0
     for _ in range(feedback):
@@ -248,9 +252,76 @@ def run_trial(method: str, values: np.ndarray, feedback: int) -> int:
         challenger = comparison.challenger()  # insertion pins it while its bracket is open
         if challenger is None:
             challenger, next_fresh = next_fresh, next_fresh + 1
+        if trace is not None:
+            trace.append((defender, challenger))
         label = Label.LEFT if values[defender] > values[challenger] else Label.RIGHT
         comparison.record(defender, challenger, label)
     return comparison.graph.pair_count
+
+
+@dataclass(frozen=True)
+class BurdenResult:
+    """The operator's burden: what changes on screen over ``window`` consecutive answers of one
+    session of N answers (noiseless oracle over random total orders, no skips). Means over every
+    full window of every trial; the ``*_by_window`` lists are the means per window position."""
+
+    method: str
+    feedback: int  #: N, answers in the session
+    window: int  #: answers per window (10)
+    trials: int
+    defenders: float  #: distinct defenders in a window (pairwise: the left segment of each query)
+    defenders_stderr: float
+    defender_changes: float  #: queries whose defender differs from the previous query's (the
+    #: session's first query has none before it, so the first window counts at most window - 1)
+    challengers: float  #: distinct challengers in a window
+    segments: float  #: distinct segments shown in a window (defenders and challengers)
+    new_segments: float  #: segments shown for the first time in the session
+    defenders_by_window: list[float]
+    new_segments_by_window: list[float]
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-able form."""
+        return asdict(self)
+
+
+def simulate_burden(method: str, feedback: int, trials: int, rng: np.random.Generator,
+                    window: int = 10) -> BurdenResult:
+    """Distinct defenders (and challengers, new segments) per ``window`` answers over
+    ``trials`` random total orders (the paper's users preferred root because its defender
+    rarely changes; insertion keeps the challenger and moves the defender instead)."""
+    _check(method, feedback)
+    if not 1 <= window <= feedback:
+        raise ValueError(f"window must be in 1..feedback ({feedback}), got {window}")
+    if trials < 2:
+        raise ValueError(f"trials must be >= 2, got {trials}")
+    n_windows = feedback // window
+    stats = np.zeros((trials, n_windows, 5))  # defenders, changes, challengers, segments, new ones
+    m = segments_needed(method, feedback)
+    for t in range(trials):
+        trace: list[tuple[int, int]] = []
+        run_trial(method, rng.permutation(m), feedback, trace)
+        seen: set[int] = set()
+        previous = None
+        for w in range(n_windows):
+            part = trace[w * window:(w + 1) * window]
+            defenders = [d for d, _ in part]
+            shown = {s for pair in part for s in pair}
+            changes = sum(d != p for p, d in zip([previous, *defenders[:-1]], defenders) if p is not None)
+            stats[t, w] = (len(set(defenders)), changes, len({c for _, c in part}), len(shown),
+                           len(shown - seen))
+            seen |= shown
+            previous = defenders[-1]
+    per_trial = stats.mean(axis=1)
+    mean = per_trial.mean(axis=0)
+    return BurdenResult(
+        method=method, feedback=feedback, window=window, trials=trials,
+        defenders=float(mean[0]),
+        defenders_stderr=float(per_trial[:, 0].std(ddof=1) / math.sqrt(trials)),
+        defender_changes=float(mean[1]), challengers=float(mean[2]), segments=float(mean[3]),
+        new_segments=float(mean[4]),
+        defenders_by_window=[float(x) for x in stats[:, :, 0].mean(axis=0)],
+        new_segments_by_window=[float(x) for x in stats[:, :, 4].mean(axis=0)],
+    )
 
 
 def simulate_efficiency(

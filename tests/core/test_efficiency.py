@@ -132,3 +132,27 @@ def test_cli_takes_insertion() -> None:
     result = json.loads(out[-1])
     assert result["method"] == "insertion" and result["paper_efficiency"] is None
     assert result["expected_efficiency"] == pytest.approx(insertion_pairs(12) / 12)
+
+
+def test_operator_burden_per_ten_answers() -> None:
+    from seqrank_core.efficiency import simulate_burden
+
+    rng = np.random.default_rng(4)
+    for method in ("pairwise", "sequential"):  # a new defender for every query
+        r = simulate_burden(method, 20, 20, rng)
+        assert r.defenders == 10 and r.challengers == 10 and r.defender_changes == 9.5
+        assert r.new_segments == (20 if method == "pairwise" else 10.5)
+    # root: the defender of the first 10 answers changes when a challenger wins; answer i (of
+    # i + 1 segments) wins with probability 1/(i + 1), so E[distinct] = 1 + sum_{i<10} 1/(i+1) = H_10
+    r = simulate_burden("root", 10, 3000, rng)
+    h10 = sum(1 / k for k in range(1, 11))
+    assert abs(r.defenders - h10) < 4 * r.defenders_stderr and r.challengers == 10
+    ins = simulate_burden("insertion", 40, 300, rng)
+    assert 1 < ins.defenders < 10 and ins.challengers < 10 and ins.new_segments < 10
+    assert len(ins.defenders_by_window) == 4
+    trace: list[tuple[int, int]] = []
+    values = np.random.default_rng(0).permutation(41)
+    assert run_trial("insertion", values, 40, trace) == run_trial("insertion", values, 40)
+    assert len(trace) == 40 and all(d != c for d, c in trace)
+    with pytest.raises(ValueError, match="window"):
+        simulate_burden("root", 5, 10, rng)
