@@ -23,7 +23,8 @@ SUMMARIES = {
               "seeds (hours on 2 cores; --reuse resumes)",
     "throughput": "actions/s in-process and over ROS, planning, reward-model and DQN updates, peak memory per node",
     "train": "true reward vs RLHF (root) over seeds, 20k steps each",
-    "reward_learning": "what 800 answers buy the reward model, by method, teacher and input features",
+    "reward_learning": "what 200/400/800 answers buy the reward model: accuracy, ordinary pairs, bits per answer, "
+                       "wrong pairs, by method, teacher and protocol (5 seeds)",
     "ranking": "time per answer of the incremental closure at 10k segments",
     "motion": "push planning time (IK + Ruckig)",
     "sim": "push actions/s of the MuJoCo env",
@@ -31,6 +32,7 @@ SUMMARIES = {
     "bags": "recorder loss and throughput, player timing",
     "console": "console latency from pending query to page",
     "label_store": "cost of the durable label store per answer, resume time, file size",
+    "soak": "30 min of `seqrank up` with the teacher: memory, threads, descriptors and message lag per node",
 }
 
 

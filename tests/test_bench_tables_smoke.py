@@ -75,18 +75,28 @@ def test_bench_table4_grid_runs_end_to_end_on_the_sim(tmp_path: Path) -> None:
 def test_bench_reward_learning_compares_methods_on_the_same_transitions(tmp_path: Path) -> None:
     """Without a checkpoint it collects random pushes in the sim, then every method answers."""
     out = _seqrank("bench", "reward_learning", "--replay", str(tmp_path / "none.pt"), "--collect", "300",
-                   "--answers", "20", "--per-session", "10", "--seeds", "0", "--results", str(tmp_path))
+                   "--answers", "20", "--checkpoints", "10", "20", "--per-session", "10", "--seeds", "0",
+                   "--protocols", "default", "fair", "--results", str(tmp_path))
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     payload = json.loads((tmp_path / "reward_learning.json").read_text())
     assert payload["transitions"] == 300 and "random pushes" in payload["source"]
-    rows = {(r["teacher"], r["method"]): r for r in payload["methods"]}
-    assert set(rows) == {(t, m) for t in ("oracle", "mistake") for m in ("pairwise", "sequential", "root")}
-    for (teacher, method), r in rows.items():
-        assert r["answers"] == 20 and r["pairs"] >= (20 if method != "pairwise" else 1)
-        assert 0.0 <= r["reward_accuracy"] <= 1.0
+    rows = {(r["protocol"], r["teacher"], r["method"], r["answers"]): r for r in payload["methods"]}
+    methods = ("pairwise", "sequential", "root", "insertion")
+    assert set(rows) == {(p, t, m, n) for p in ("default", "fair") for t in ("oracle", "mistake")
+                         for m in methods for n in (10, 20)}
+    for (_, teacher, method, n), r in rows.items():
+        assert r["pairs"] >= (n if method != "pairwise" else 1)
+        assert r["pairs_per_answer"] == r["pairs"] / n
+        for key in ("reward_accuracy", "ordinary_accuracy"):
+            assert 0.0 <= r[key] <= 1.0 or math.isnan(r[key])
+        assert 0.0 <= r["bits_per_answer"] <= math.log2(3)
+        assert 1.0 <= r["distinct_defenders_per_10"] <= 10.0
         if teacher == "oracle":  # a noiseless teacher and exact closure never label a pair wrongly
             assert r["wrong_pair_fraction"] == 0.0
-    assert rows[("oracle", "pairwise")]["pairs"] == 20
+    assert rows[("default", "oracle", "pairwise", 20)]["pairs"] == 20
+    # pairwise draws a fresh defender for every answer; root keeps its running best
+    assert rows[("default", "oracle", "pairwise", 20)]["distinct_defenders_per_10"] == 10.0
+    assert rows[("default", "oracle", "root", 20)]["distinct_defenders_per_10"] < 10.0
     assert {r["features"] for r in payload["features"]} == {"s,a", "s,a,s'-s"}
 
 

@@ -1,4 +1,4 @@
-"""Benchmark: what 800 answers buy the reward model, by comparison method, teacher and features.
+"""Benchmark: what 200, 400 and 800 answers buy the reward model, by method, teacher and protocol.
 
 Run: ``.venv/bin/python tests/benchmarks/bench_reward_learning.py [--replay CKPT] [--seeds 0 1 2]``
 (also ``seqrank bench reward_learning``). It takes out the RL loop to see the labelling alone:
@@ -9,13 +9,34 @@ Data: the DQN replay of a ``seqrank train`` checkpoint (default: the root pre-tr
 from ``bench_table4.py``/``bench_train.py``, 20,000 pushes on ``nominal``), or ``--collect N``
 pushes of a random policy when there is no checkpoint.
 
-Part A (``methods``): for pairwise, sequential and root, with the oracle teacher and B-Pref's
-mistake teacher (10 % flipped), the real :class:`~seqrank_core.preferences.PreferenceCollector`
-answers 800 queries in sessions of 40 (a fresh ranking tree per session, the reward model
-retrained after each, as in the Table 4 fine-tuning). Reported: labelled pairs, the fraction of
-those pairs that are wrong about the true return, the held-out accuracy, reward accuracy over
-random window pairs (``seqrank_core.training.reward_accuracy``) and the per-step correlation of
-r_hat with the true reward over the whole replay.
+Part A (``methods``): for pairwise, sequential, root and insertion, with the oracle teacher and
+B-Pref's mistake teacher (10 % flipped), the real :class:`~seqrank_core.preferences.PreferenceCollector`
+answers 800 queries in sessions of 40 (a fresh ranking per session, the reward model retrained
+after each, as in the Table 4 fine-tuning). At 200, 400 and 800 answers (``--checkpoints``) it
+reports, for the model trained on exactly those answers:
+
+- **reward accuracy**: over 2,000 fixed random pairs of H-step windows of the data whose true
+  returns differ (the same windows for every method and teacher of a seed), how often r_hat
+  orders them as the true return does;
+- **ordinary accuracy**: the same over the pairs where neither window holds a terminal step
+  (no success, no block off the table), the pairs that say something about pushing well
+  rather than "a success beats no success";
+- **bits per answer**: the entropy of the answer (defender wins / challenger wins / equal)
+  given its position in the session, estimated from the answer frequencies at each position
+  pooled over the run's sessions. A pairwise answer over random windows is close to 1 bit;
+  root's defender is the running best, so a challenger wins at position i with probability
+  about 1/(i+1) and its answers are predictable;
+- **wrong-pair rate**: the labelled pairs (answers and closure) that contradict the true return;
+- **pairs per answer** and **distinct defenders per 10 answers** (the operator's burden: root
+  keeps one defender, insertion moves it every answer);
+- the held-out accuracy and the per-step correlation of r_hat with the true reward.
+
+``--protocol`` picks the training protocol, the same for every method: ``default`` (the
+shipped ``CollectorConfig``: early stop on the accuracy over all training pairs, held-out pairs
+drawn from the closure) or ``fair`` (early stop on the teacher's direct answers,
+``stop_on='answers'``, and whole sessions held out, ``holdout_by='session'``, so a method with
+many implied pairs neither stops sooner nor scores its held-out accuracy on pairs that share
+segments with its training pairs).
 
 Part B (``features``): 800 pairwise answers over random windows, the reward model on (s, a)
 as in the system, against the same model given (s, a, s' - s): how much of the gap is the model
@@ -48,7 +69,70 @@ from seqrank_core.teachers import make_teacher  # noqa: E402
 from seqrank_core.training import reward_accuracy  # noqa: E402
 
 H = 10
-METHODS = ("pairwise", "sequential", "root")
+METHODS = ("pairwise", "sequential", "root", "insertion")
+PROTOCOLS = {"default": {}, "fair": {"stop_on": "answers", "holdout_by": "session"}}
+N_EVAL_PAIRS = 2000
+
+
+def eval_windows(data: dict[str, np.ndarray], episode: np.ndarray, seed: int) -> dict[str, np.ndarray]:
+    """Fixed evaluation pairs for a seed: 2 x N_EVAL_PAIRS random H-step windows inside one
+    episode each (pairs with equal true returns dropped), and whether each pair is ordinary."""
+    n = len(data["actions"])
+    starts = np.flatnonzero(episode[: n - H + 1] == episode[H - 1:])
+    rng = np.random.default_rng([seed, 7])
+    idx = rng.choice(starts, 4 * N_EVAL_PAIRS)
+    rows = idx[:, None] + np.arange(H)[None]
+    ret = data["true_rewards"][rows].sum(1)
+    terminal = data["dones"][rows].astype(bool).any(1)
+    left, right = np.arange(0, len(idx), 2), np.arange(1, len(idx), 2)
+    keep = np.flatnonzero(np.abs(ret[left] - ret[right]) > 1e-9)[:N_EVAL_PAIRS]
+    left, right = left[keep], right[keep]
+    return {"obs": data["observations"][rows].astype(np.float32), "act": data["actions"][rows].astype(np.int64),
+            "nxt": data["next_observations"][rows].astype(np.float32), "ret": ret, "left": left, "right": right,
+            "ordinary": ~(terminal[left] | terminal[right])}
+
+
+def window_accuracy(collector: PreferenceCollector, ev: dict[str, np.ndarray]) -> tuple[float, float]:
+    """(accuracy over all eval pairs, over the ordinary ones) of the collector's reward model."""
+    pred = collector.reward_model.segment_returns(ev["obs"], ev["act"], None, ev["nxt"])
+    ok = np.sign(pred[ev["left"]] - pred[ev["right"]]) == np.sign(ev["ret"][ev["left"]] - ev["ret"][ev["right"]])
+    return float(ok.mean()), float(ok[ev["ordinary"]].mean()) if ev["ordinary"].any() else math.nan
+
+
+def answer_entropy_bits(outcomes: dict[int, list[int]]) -> float:
+    """Mean over answers of the entropy (bits) of the answer at its session position, from the
+    outcome frequencies at each position (``outcomes[position] = [outcome, ...]``)."""
+    total, n = 0.0, 0
+    for values in outcomes.values():
+        counts = np.bincount(values, minlength=3).astype(float)
+        p = counts[counts > 0] / counts.sum()
+        total += float(-(p * np.log2(p)).sum()) * len(values)
+        n += len(values)
+    return total / n if n else math.nan
+
+
+def answer_outcomes(collector: PreferenceCollector) -> dict[int, list[int]]:
+    """Outcome of every non-skip answer by its position in its session: 0 the defender won,
+    1 the challenger won, 2 equal."""
+    from seqrank_core.segments import Label
+
+    by_pos: dict[int, list[int]] = {}
+    position: dict[int, int] = {}
+    for record in collector.answers:
+        k = position.get(record.session, 0)
+        position[record.session] = k + 1
+        label = record.relative_label()
+        if label == Label.SKIP:
+            continue
+        by_pos.setdefault(k, []).append({Label.LEFT: 0, Label.RIGHT: 1}.get(label, 2))
+    return by_pos
+
+
+def distinct_defenders_per_10(collector: PreferenceCollector) -> float:
+    """Mean number of distinct defender segments over consecutive blocks of 10 answers."""
+    defenders = [r.defender_id for r in collector.answers]
+    blocks = [len(set(defenders[i:i + 10])) for i in range(0, len(defenders) - 9, 10)]
+    return float(np.mean(blocks)) if blocks else math.nan
 
 
 def load_replay(path: Path) -> dict[str, np.ndarray]:
@@ -100,32 +184,48 @@ def feed(collector: PreferenceCollector, data: dict[str, np.ndarray], episode: n
 
 
 def run_method(data: dict[str, np.ndarray], episode: np.ndarray, method: str, teacher_name: str, seed: int,
-               answers: int, per_session: int, inputs: str = "state_action") -> dict[str, Any]:
+               answers: int, per_session: int, inputs: str = "potential", protocol: str = "default",
+               checkpoints: tuple[int, ...] = (200, 400, 800), ev: dict[str, np.ndarray] | None = None,
+               extra: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """One collector over the data; a result row at every checkpoint (answers) reached."""
     config = CollectorConfig(method=method, answers_per_update=per_session, reward_seed=seed,
                              segment=SegmentConfig(length=H, capacity_steps=len(data["actions"]), pad_terminal=True),
-                             reward=RewardModelConfig(inputs=inputs))
+                             reward=RewardModelConfig(inputs=inputs), **PROTOCOLS[protocol], **(extra or {}))
     collector = PreferenceCollector(data["observations"].shape[1], 8, config, rng=np.random.default_rng(seed))
     feed(collector, data, episode)
     teacher = make_teacher(teacher_name)
     teacher.update_margin(collector.replay.mean_episode_return(), H, 50)
     rng = np.random.default_rng([seed, 1])
+    ev = eval_windows(data, episode, seed) if ev is None else ev
+    wanted = sorted(c for c in checkpoints if c <= answers)
+    rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    for _ in range(answers):
+    while wanted:
         result = collector.answer_with(teacher, rng)
         if result is None or not result.accepted:
             break
-    wall = time.perf_counter() - t0
-    status = collector.status()
-    pairs = collector.labelled_pairs()
-    wrong = sum(1 for a, b, target in pairs if target != 0.5
-                and (collector.segment(a).true_return() > collector.segment(b).true_return()) != (target > 0.5)
-                and collector.segment(a).true_return() != collector.segment(b).true_return())
-    r_hat = collector.reward_fn(data["observations"], data["actions"].astype(np.int64), data["next_observations"])
-    return {"method": method, "teacher": teacher_name, "inputs": inputs, "seed": seed, "answers": status.feedback_count,
-            "pairs": status.pair_count, "wrong_pair_fraction": wrong / max(len(pairs), 1),
-            "heldout_accuracy": status.heldout_accuracy,
-            "reward_accuracy": reward_accuracy(collector, np.random.default_rng([seed, 2])),
-            "step_correlation": float(np.corrcoef(r_hat, data["true_rewards"])[0, 1]), "wall_s": wall}
+        if collector.feedback_count != wanted[0]:
+            continue
+        wanted.pop(0)
+        if collector.status().session_answers != 0:  # a checkpoint must fall on a session end
+            raise ValueError(f"checkpoint {collector.feedback_count} is not a multiple of --per-session")
+        status = collector.status()
+        pairs = collector.labelled_pairs()
+        ret = {sid: collector.segment(sid).true_return() for a, b, _ in pairs for sid in (a, b)}
+        wrong = sum(1 for a, b, target in pairs
+                    if target != 0.5 and ret[a] != ret[b] and (ret[a] > ret[b]) != (target > 0.5))
+        acc, ordinary = window_accuracy(collector, ev)
+        r_hat = collector.reward_fn(data["observations"], data["actions"].astype(np.int64), data["next_observations"])
+        rows.append({"method": method, "teacher": teacher_name, "inputs": inputs, "protocol": protocol,
+                     "seed": seed, "answers": status.feedback_count, "pairs": status.pair_count,
+                     "pairs_per_answer": status.pair_count / max(status.feedback_count, 1),
+                     "wrong_pair_fraction": wrong / max(len(pairs), 1), "conflicts": status.conflict_count,
+                     "heldout_accuracy": status.heldout_accuracy, "reward_accuracy": acc,
+                     "ordinary_accuracy": ordinary, "bits_per_answer": answer_entropy_bits(answer_outcomes(collector)),
+                     "distinct_defenders_per_10": distinct_defenders_per_10(collector),
+                     "step_correlation": float(np.corrcoef(r_hat, data["true_rewards"])[0, 1]),
+                     "wall_s": time.perf_counter() - t0, **(extra or {})})
+    return rows
 
 
 def run_features(data: dict[str, np.ndarray], episode: np.ndarray, features: str, seed: int,
@@ -156,6 +256,24 @@ def run_features(data: dict[str, np.ndarray], episode: np.ndarray, features: str
                                                   rew)[0, 1])}
 
 
+def _job(payload: tuple) -> list[dict[str, Any]]:
+    data, episode, combo, seed, args = payload
+    protocol, inputs, teacher, method = combo
+    torch.set_num_threads(1)
+    return run_method(data, episode, method, teacher, seed, args.answers, args.per_session, inputs, protocol,
+                      tuple(args.checkpoints))
+
+
+def _run_jobs(data: dict[str, np.ndarray], episode: np.ndarray, jobs: list, args: argparse.Namespace) -> list:
+    payloads = [(data, episode, combo, seed, args) for combo, seed in jobs]
+    if args.parallel <= 1:
+        return [_job(p) for p in payloads]
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(args.parallel) as pool:
+        return pool.map(_job, payloads, chunksize=1)
+
+
 def _mean_std(rows: list[dict[str, Any]], key: str) -> str:
     v = np.array([r[key] for r in rows if r[key] is not None and math.isfinite(r[key])])
     return f"{v.mean():.3f} ± {v.std():.3f}" if len(v) else "-"
@@ -163,17 +281,24 @@ def _mean_std(rows: list[dict[str, Any]], key: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--replay", type=Path, default=ROOT / "runs" / "bench_train" / "root_s0" / "checkpoint.pt")
+    parser.add_argument("--replay", type=Path, default=ROOT / "runs" / "bench_train" / "true_s0" / "checkpoint.pt",
+                        help="a `seqrank train --save-replay true` checkpoint whose DQN replay is the data "
+                             "(default: the true-reward pre-training of seed 0 of bench_train.py)")
     parser.add_argument("--collect", type=int, default=5000, help="random pushes when --replay does not exist")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--answers", type=int, default=800)
+    parser.add_argument("--checkpoints", type=int, nargs="+", default=[200, 400, 800],
+                        help="answer counts to report at (multiples of --per-session)")
     parser.add_argument("--per-session", type=int, default=40)
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     parser.add_argument("--teachers", nargs="+", default=["oracle", "mistake"])
+    parser.add_argument("--protocols", nargs="+", default=["default"], choices=list(PROTOCOLS))
     parser.add_argument("--parts", nargs="+", default=["methods", "features"], choices=["methods", "features"])
-    parser.add_argument("--inputs", nargs="+", default=["state_action"], choices=["state_action", "potential"],
+    parser.add_argument("--inputs", nargs="+", default=["potential"], choices=["state_action", "potential"],
                         help="reward-model input forms of part A (RewardModelConfig.inputs)")
+    parser.add_argument("--parallel", type=int, default=1, help="runs at once (worker processes)")
     parser.add_argument("--results", type=Path, default=ROOT / "tests" / "benchmarks" / "results")
+    parser.add_argument("--tag", default="", help="suffix of the JSON file name")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.replay.exists():
@@ -183,19 +308,29 @@ def main(argv: list[str] | None = None) -> int:
     episode = episodes_of(data)
     print(f"data: {source}: {len(data['actions'])} transitions, {episode[-1] + 1} episodes")
     out: dict[str, Any] = {"source": source, "transitions": len(data["actions"]), "answers": args.answers,
-                           "per_session": args.per_session, "methods": [], "features": []}
+                           "per_session": args.per_session, "checkpoints": args.checkpoints,
+                           "methods": [], "features": []}
     if "methods" in args.parts:
-        print(f"\nA. {args.answers} answers in sessions of {args.per_session}, over the same transitions")
-        print(f"{'inputs':<13} {'teacher':<8} {'method':<11} {'pairs':>7} {'wrong pairs':>12} {'held-out acc.':>15} "
-              f"{'reward acc.':>15} {'step corr.':>15}")
-        for inputs, teacher, method in itertools.product(args.inputs, args.teachers, args.methods):
-            rows = [run_method(data, episode, method, teacher, s, args.answers, args.per_session, inputs)
-                    for s in args.seeds]
+        print(f"\nA. answers in sessions of {args.per_session}, over the same transitions; mean ± std over "
+              f"seeds {args.seeds}")
+        print(f"{'protocol':<8} {'inputs':<10} {'teacher':<8} {'method':<10} {'answers':>7} {'pairs/ans':>9} "
+              f"{'wrong pairs':>13} {'bits/ans':>8} {'defenders/10':>12} {'reward acc.':>13} {'ordinary acc.':>13}")
+        combos = list(itertools.product(args.protocols, args.inputs, args.teachers, args.methods))
+        jobs = [(c, s) for c in combos for s in args.seeds]
+        results = _run_jobs(data, episode, jobs, args)
+        for combo in combos:
+            rows = [r for (c, _), rs in zip(jobs, results) if c == combo for r in rs]
             out["methods"].extend(rows)
-            print(f"{inputs:<13} {teacher:<8} {method:<11} {np.mean([r['pairs'] for r in rows]):>7.0f} "
-                  f"{_mean_std(rows, 'wrong_pair_fraction'):>12} {_mean_std(rows, 'heldout_accuracy'):>15} "
-                  f"{_mean_std(rows, 'reward_accuracy'):>15} {_mean_std(rows, 'step_correlation'):>15}",
-                  flush=True)
+            protocol, inputs, teacher, method = combo
+            for n in args.checkpoints:
+                at = [r for r in rows if r["answers"] == n]
+                if not at:
+                    continue
+                print(f"{protocol:<8} {inputs:<10} {teacher:<8} {method:<10} {n:>7} "
+                      f"{np.mean([r['pairs_per_answer'] for r in at]):>9.2f} "
+                      f"{_mean_std(at, 'wrong_pair_fraction'):>13} {np.mean([r['bits_per_answer'] for r in at]):>8.2f} "
+                      f"{np.mean([r['distinct_defenders_per_10'] for r in at]):>12.1f} "
+                      f"{_mean_std(at, 'reward_accuracy'):>13} {_mean_std(at, 'ordinary_accuracy'):>13}", flush=True)
     if "features" in args.parts:
         print(f"\nB. {args.answers} pairwise answers over random windows: reward-model inputs")
         for features in ("s,a", "s,a,s'-s"):
@@ -204,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{features:<10} reward acc. {_mean_std(rows, 'reward_accuracy')}   "
                   f"step corr. {_mean_std(rows, 'step_correlation')}", flush=True)
     args.results.mkdir(parents=True, exist_ok=True)
-    name = "reward_learning.json" if args.inputs == ["state_action"] else f"reward_learning_{'_'.join(args.inputs)}.json"
+    name = f"reward_learning{'_' + args.tag if args.tag else ''}.json"
     (args.results / name).write_text(json.dumps(out, indent=1))
     print(f"wrote {args.results / name}")
     return 0
