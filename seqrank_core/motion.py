@@ -10,6 +10,13 @@ A push along heading psi_k = k pi/4 (counter-clockwise from +x of ``base``) by `
    ``distance + prepush_margin`` along psi (the block travels about ``distance``);
 4. ``retreat`` straight up to approach height.
 
+Every push must keep the pusher tip inside a configured workspace box in ``base``
+(``MotionConfig.tool_box_x/y/z``): the phase targets are checked before any IK, and FK of every
+sampled point of the finished trajectory (the start included) after it; a push that would leave
+the box raises ``OutsideWorkspaceError`` and nothing is returned, so nothing moves. The box is a
+second line of defence behind the task's own workspace: whoever can send a goal or publish a
+block pose (a bad perception fix, a stray goal) cannot steer the tool out of it.
+
 Each straight phase is turned into joints by damped-least-squares IK (``seqrank_core.ik``) at
 knots along the line, each solve starting from the previous knot (continuity), joined by a
 cubic spline q(s) in the arc length s. The knots are refined until FK of the spline midway
@@ -34,8 +41,8 @@ from seqrank_core.ik import UnreachableError, Ur5Kinematics
 from seqrank_core.robot import DEFAULT_MAX_ACCELERATION, DEFAULT_MAX_JERK, MAX_JOINT_VELOCITY
 
 __all__ = [
-    "MotionConfig", "JointTrajectory", "PushPlanner", "UnreachableError", "plan_joint_path",
-    "heading_unit",
+    "MotionConfig", "JointTrajectory", "PushPlanner", "UnreachableError", "OutsideWorkspaceError",
+    "plan_joint_path", "heading_unit",
 ]
 
 #: Share of each joint limit the planned profile may use (headroom for rounding).
@@ -51,6 +58,13 @@ _MAX_TILT = 0.03
 _TABLE_CLEARANCE = 0.05
 #: How often the knot spacing may be halved to meet ``max_path_deviation``.
 _MAX_REFINEMENTS = 4
+#: The workspace box's fields, in axis order.
+_BOX_FIELDS = ("tool_box_x", "tool_box_y", "tool_box_z")
+
+
+class OutsideWorkspaceError(UnreachableError):
+    """A push whose pusher tip would leave the configured workspace box
+    (``MotionConfig.tool_box_x/y/z``); nothing was moved."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +104,19 @@ class MotionConfig:
     slide on after the pusher stops)."""
     waypoint_spacing: float = 0.1
     """Extension: initial distance between IK knots along a line (halved when needed)."""
+    tool_box_x: tuple[float, float] = (-0.90, -0.10)
+    """Workspace box, x extent (low, high) in ``base`` [m], absolute (not relative to
+    WORKSPACE_CENTER): every sampled pusher-tip position of a push, its start included, must lie
+    inside the box, or the push is refused before anything moves. The default box holds the
+    task's workspace (``TaskConfig.workspace_x/y`` about WORKSPACE_CENTER: x -0.775..-0.175,
+    y -0.3..0.3) with room for the pre-push point behind the block, 7 cm pushes, larger blocks and
+    a 2 cm calibration offset, and keeps the tip 10 cm from the base axis."""
+    tool_box_y: tuple[float, float] = (-0.40, 0.40)
+    """Workspace box, y extent (low, high) in ``base`` [m] (see ``tool_box_x``)."""
+    tool_box_z: tuple[float, float] = (0.005, 0.30)
+    """Workspace box, z extent (low, high) in ``base`` [m] (see ``tool_box_x``): by default the
+    tip never comes within 5 mm of the table (``table_z`` 0) nor more than 30 cm above it. Must
+    hold ``table_z + push_height`` and ``table_z + approach_height``."""
 
     def __post_init__(self) -> None:
         for name in ("table_z", "pusher_length", "pusher_radius", "block_half_size",
@@ -125,6 +152,34 @@ class MotionConfig:
             )
         if self.waypoint_spacing > 0.1:
             raise ValueError(f"MotionConfig.waypoint_spacing must be <= 0.1 m, got {self.waypoint_spacing}")
+        for name in _BOX_FIELDS:
+            value = getattr(self, name)
+            try:
+                extent = tuple(float(v) for v in value)
+            except (TypeError, ValueError):
+                extent = ()
+            if len(extent) != 2 or not all(math.isfinite(v) for v in extent) or not extent[0] < extent[1]:
+                raise ValueError(f"MotionConfig.{name} must be (low, high), finite, low < high, got {value!r}")
+            object.__setattr__(self, name, extent)
+        z_low, z_high = self.tool_box_z
+        for name in ("push_height", "approach_height"):
+            z = self.table_z + getattr(self, name)
+            if not z_low < z < z_high:
+                raise ValueError(
+                    f"MotionConfig.table_z + {name} = {z:.4f} m is outside tool_box_z {self.tool_box_z}: "
+                    f"every push would leave the workspace box (move the box with the table)"
+                )
+
+    @property
+    def tool_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low corner, high corner) of the workspace box in ``base``, xyz."""
+        boxes = [getattr(self, name) for name in _BOX_FIELDS]
+        return np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes])
+
+    def describe_tool_box(self) -> str:
+        """The box in words, for messages: ``x [-0.9, -0.1] y [...] z [...] m in base``."""
+        return " ".join(f"{axis} [{lo:g}, {hi:g}]" for axis, (lo, hi)
+                        in zip("xyz", (getattr(self, n) for n in _BOX_FIELDS))) + " m in base"
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,6 +227,18 @@ class JointTrajectory:
         """Boolean mask of the samples with t inside phase ``name`` (ends included)."""
         start, end = self.phase_interval(name)
         return (self.t >= start - 1e-12) & (self.t <= end + 1e-12)
+
+
+def _first_outside(points: np.ndarray, low: np.ndarray, high: np.ndarray) -> int | None:
+    """Index of the first of ``points`` ([N, 3]) outside the box ``low``..``high``, or None."""
+    outside = np.any((points < low) | (points > high), axis=1)
+    return int(np.argmax(outside)) if np.any(outside) else None
+
+
+def _outside_start(tip: np.ndarray, config: MotionConfig) -> str:
+    return (f"the pusher tip starts at {np.round(tip, 4).tolist()}, outside the workspace box "
+            f"({config.describe_tool_box()}); move the arm into the box first (for example to "
+            f"HOME_Q from the pendant)")
 
 
 def heading_unit(heading_bin: int) -> np.ndarray:
@@ -506,6 +573,9 @@ class PushPlanner:
             ValueError: malformed input (shapes, heading outside 0..7, q0 outside the limits).
             UnreachableError: some part of the push is out of reach, near a singularity, or
                 would bring the arm to the table; the message names the phase and the point.
+            OutsideWorkspaceError: (an ``UnreachableError``) the pusher tip would leave the
+                workspace box, or starts outside it; the message names the phase, the point
+                and the box.
         """
         cfg, kin = self.config, self.kinematics
         q0 = np.asarray(q0, dtype=float).reshape(-1)
@@ -521,7 +591,17 @@ class PushPlanner:
                 kin.check_reach(point)
             except UnreachableError as err:
                 raise UnreachableError(f"{context}: {err}") from err
+        # The box before any IK, with the phase that would leave it; then every sample, below.
+        for phase, name in (("approach", "prepush_above"), ("descend", "prepush"), ("push", "push_end"),
+                            ("retreat", "retreat")):
+            if _first_outside(points[name][None, :], *cfg.tool_box) is not None:
+                raise OutsideWorkspaceError(
+                    f"{context}: the {phase} phase would take the pusher tip to "
+                    f"{np.round(points[name], 4).tolist()}, outside the workspace box "
+                    f"({cfg.describe_tool_box()})")
         tip, axis = kin.tip_pose(q0)
+        if _first_outside(tip[None, :], *cfg.tool_box) is not None:
+            raise OutsideWorkspaceError(f"{context}: {_outside_start(tip, cfg)}")
         pieces: list[_Piece] = []
         q = q0
         try:
@@ -548,7 +628,28 @@ class PushPlanner:
         trajectory = _sample(pieces, q0, cfg.sample_dt)
         if np.any(trajectory.q < kin.lower - 1e-6) or np.any(trajectory.q > kin.upper + 1e-6):
             raise UnreachableError(f"{context}: the trajectory leaves the joint limits")
+        try:
+            self.check_tool_path(trajectory)
+        except OutsideWorkspaceError as err:
+            raise OutsideWorkspaceError(f"{context}: {err}") from err
         return trajectory
+
+    def check_tool_path(self, trajectory: JointTrajectory) -> None:
+        """Raise ``OutsideWorkspaceError`` if FK puts the pusher tip of any sample of
+        ``trajectory`` outside the workspace box; the message names the phase and the point."""
+        tips = np.array([self.kinematics.tip_position(q) for q in trajectory.q])
+        index = _first_outside(tips, *self.config.tool_box)
+        if index is None:
+            return
+        if index == 0:
+            raise OutsideWorkspaceError(_outside_start(tips[0], self.config))
+        where = np.round(tips[index], 4).tolist()
+        box = self.config.describe_tool_box()
+        t = float(trajectory.t[index])
+        phase = next((name for name, start in reversed(trajectory.phases) if t >= start), "?")
+        raise OutsideWorkspaceError(
+            f"the {phase} phase would take the pusher tip to {where} at t = {t:.3f} s, outside the "
+            f"workspace box ({box})")
 
     def _line_piece(self, name: str, start: np.ndarray, end: np.ndarray,
                     q_start: np.ndarray, speed_cap: float) -> _Piece:

@@ -4,6 +4,9 @@ Reads /joint_states (by name) and /block_pose, plans the push with
 ``seqrank_core.motion.PushPlanner``, sends the trajectory on the joint trajectory controller's
 topic and watches the joints until the arm has arrived. It uses only the UR driver's
 interfaces, so it runs unchanged against ``ur_robot_driver`` on a real arm.
+
+A push whose pusher tip would leave the workspace box (parameters ``planner.tool_box_x/y/z``,
+checked by the planner on every sampled point) is aborted with the reason and nothing is sent.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from seqrank_core.motion import MotionConfig, PushPlanner, UnreachableError
+from seqrank_core.motion import MotionConfig, OutsideWorkspaceError, PushPlanner, UnreachableError
 from seqrank_core.robot import JOINT_NAMES
 from seqrank_interfaces.action import Push
 from seqrank_ros.conversions import sec_to_time, time_to_sec, yaw_of
@@ -77,7 +80,7 @@ class MotionNode(Node):
         self._block: PoseStamped | None = None
         self._speed_scaling = 100.0
         self._busy = False
-        self._counts = {"succeeded": 0, "failed": 0, "rejected": 0, "dropped": 0}
+        self._counts = {"succeeded": 0, "failed": 0, "rejected": 0, "dropped": 0, "outside_box": 0}
         group = ReentrantCallbackGroup()
         self.create_subscription(JointState, names.JOINT_STATES, self._on_joints, 10, callback_group=group)
         self.create_subscription(PoseStamped, names.BLOCK_POSE, self._on_block, 10, callback_group=group)
@@ -179,6 +182,12 @@ class MotionNode(Node):
             # As in sim.env: the push starts prepush_margin short of the block face.
             traj = self.planner.plan_push(q0, block_xy, int(goal.heading_bin),
                                           distance)
+        except OutsideWorkspaceError as exc:  # nothing is sent: the box fences the tool
+            handle.abort()
+            self._counts["outside_box"] += 1
+            self.get_logger().warning(f"push refused, nothing sent to the arm: {exc}")
+            result.message = f"refused: {exc}"
+            return result
         except (UnreachableError, ValueError) as exc:
             handle.abort()
             result.message = f"unreachable: {exc}"
