@@ -131,7 +131,9 @@ def _check_ros_env() -> Check:
         problems.append((FAIL, f"{rmw} is not installed (no lib{rmw}.so on AMENT_PREFIX_PATH)",
                          "export RMW_IMPLEMENTATION=rmw_fastrtps_cpp"))
     if scope.upper() == "LOCALHOST":
-        summary += " (this host only: unset it to reach a robot PC)"
+        summary += " (this host only)"
+    # The shell's range is what ros2 and other tools get; `seqrank up` sets its nodes' own.
+    summary += "; seqrank up: this host only unless --network"
     if not problems:
         return Check("ros", "ros settings", OK, summary, details=details)
     status = FAIL if any(p[0] == FAIL for p in problems) else WARN

@@ -18,7 +18,8 @@ DESCRIPTION = (
     "Ctrl-C or SIGTERM stops every node. Logs and the parameter file go to runs/<name>/, the bag "
     "to bags/<name>/, durable state (every accepted answer, the policy checkpoint) to the data "
     "folder, from which a respawned node or a later run with the same --data-dir resumes. On a "
-    "real arm, leave out `sim` and run ur_robot_driver instead."
+    "real arm, leave out `sim` and run ur_robot_driver instead. The nodes stay on this host "
+    "(DDS discovery and UDP on localhost) unless --network opens them to other hosts."
 )
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,6 +53,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--status-period", type=float, default=5.0, help="seconds between status lines")
     parser.add_argument("--max-restarts", type=int, default=5,
                         help="respawns allowed per node within a minute before giving up")
+    parser.add_argument("--network", nargs="+", default=None, metavar=("MODE", "ADDRESSES"),
+                        help="which hosts may reach the nodes: local (the default: this host only, "
+                        "whatever the environment's ROS_AUTOMATIC_DISCOVERY_RANGE says), subnet "
+                        "(multicast discovery), peers HOST[,HOST...] (ROS_STATIC_PEERS) or "
+                        "discovery-server HOST[:PORT][,...] (ROS_DISCOVERY_SERVER). There is no DDS "
+                        "security: whoever reaches the nodes can command the arm, so anything but "
+                        "local prints what it opens (README: Threat model)")
 
 
 class _Monitor:
@@ -131,6 +139,17 @@ def _status_line(monitor: _Monitor, alive: dict[str, bool], t0: float) -> tuple[
     return line, info
 
 
+def _use_network_here(env: dict[str, str]) -> None:
+    """Give this process the nodes' discovery settings (before rclpy starts in it)."""
+    from seqrank_ros.network import MANAGED_VARIABLES
+
+    for name in MANAGED_VARIABLES + ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        if name in env:
+            os.environ[name] = env[name]
+        else:
+            os.environ.pop(name, None)
+
+
 def run_data_dir(explicit: str | None, run_dir: Path, environ: dict[str, str] | None = None) -> Path:
     """The data folder of a run: ``--data-dir``, else ``$SEQRANK_DATA_DIR``, else ``<run dir>/data``
     (absolute, so every node resolves the same folder)."""
@@ -146,7 +165,14 @@ def run(args: argparse.Namespace) -> int:
     import yaml
 
     from seqrank_ros.launcher import DEFAULT_NODES, Launcher, available_nodes, build_params
+    from seqrank_ros.network import NetworkError, parse_network
 
+    try:  # before anything is written: a bad --network changes nothing
+        network = parse_network(args.network)
+        env, network_warnings = network.environment(os.environ)
+    except NetworkError as exc:
+        print(f"seqrank up: {exc}", file=sys.stderr)
+        return 2
     nodes = [n.strip() for n in args.nodes.split(",") if n.strip()] if args.nodes else [
         n for n in DEFAULT_NODES if n in available_nodes()]
     name = args.name or datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -170,8 +196,8 @@ def run(args: argparse.Namespace) -> int:
                               overrides=overrides)
         params_file = run_dir / "params.yaml"
         params_file.write_text(yaml.safe_dump(params, sort_keys=False))
-        launcher = Launcher(nodes, params_file, run_dir / "logs", max_restarts=args.max_restarts,
-                            data_dir=data_dir)
+        launcher = Launcher(nodes, params_file, run_dir / "logs", env=env, max_restarts=args.max_restarts,
+                            data_dir=data_dir, network=network)
     except (ValueError, OSError, yaml.YAMLError) as exc:
         print(f"seqrank up: {exc}", file=sys.stderr)
         return 2
@@ -184,6 +210,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"[up] parameters {params_file}, logs {run_dir / 'logs'}" +
           (f", bag {bag_dir}" if "recorder" in nodes else ""))
     print(f"[up] data {data_dir} (resumed from when it holds state)")
+    for warning in network_warnings:
+        print(f"seqrank up: warning: {warning}", file=sys.stderr)
+    print(f"[up] {network.describe(env)}", flush=True)
+    _use_network_here(launcher.env)  # the status monitor below is a participant too
     launcher.start()
     monitor = _Monitor()
     t0 = time.monotonic()
@@ -210,7 +240,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"seqrank up: giving up: {launcher.failed}", file=sys.stderr)
         return 1
     print(line)
-    summary = {"run": name, "nodes": nodes, "profile": args.profile, "method": args.method, **info,
+    summary = {"run": name, "nodes": nodes, "profile": args.profile, "method": args.method,
+               "network": network.mode, **info,
                "logs": str(run_dir / "logs"), "data_dir": str(data_dir),
                "bag": str(bag_dir) if "recorder" in nodes else None}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))

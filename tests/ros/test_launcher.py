@@ -108,3 +108,94 @@ def test_the_launcher_environment_carries_the_data_dir(tmp_path) -> None:
     launcher = Launcher(["teacher"], params, tmp_path / "logs", env={"SEQRANK_DATA_DIR": "/old"},
                         data_dir=tmp_path / "data")
     assert launcher.env["SEQRANK_DATA_DIR"] == launcher.data_dir == str(tmp_path / "data")
+
+
+# ---------------------------------------------------------------------------- --network
+def _resolve(host: str) -> str | None:
+    return {"robot-pc": "10.0.0.5", "10.0.0.6": "10.0.0.6", "ds": "10.0.0.9"}.get(host)
+
+
+def test_the_network_forms_and_their_environment() -> None:
+    from seqrank_ros.network import LOCAL_PROFILE, parse_network
+
+    shell = {"ROS_DOMAIN_ID": "7", "PATH": "/bin"}
+    cases = {
+        (): {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "FASTRTPS_DEFAULT_PROFILES_FILE": str(LOCAL_PROFILE)},
+        ("local",): {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "FASTRTPS_DEFAULT_PROFILES_FILE": str(LOCAL_PROFILE)},
+        ("subnet",): {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"},
+        ("peers", "robot-pc,10.0.0.6"): {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                                          "ROS_STATIC_PEERS": "robot-pc;10.0.0.6"},
+        ("peers=robot-pc",): {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_STATIC_PEERS": "robot-pc"},
+        ("discovery-server", "ds,10.0.0.6:11900"): {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                                                     "ROS_DISCOVERY_SERVER": "10.0.0.9:11811;10.0.0.6:11900"},
+    }
+    for tokens, expected in cases.items():
+        network = parse_network(list(tokens), resolve=_resolve)
+        env, warnings = network.environment(shell)
+        assert env == {**shell, **expected} and warnings == [], tokens
+        line = network.describe(env)
+        assert "ROS_DOMAIN_ID=7" in line
+        assert ("OPEN" in line and "can command the arm" in line) == (network.mode != "local"), line
+
+
+def test_the_shell_never_opens_the_nodes_by_itself() -> None:
+    from seqrank_ros.network import Network, parse_network
+
+    shell = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_STATIC_PEERS": "10.9.9.9",
+             "ROS_DISCOVERY_SERVER": "10.9.9.8:11811", "ROS_LOCALHOST_ONLY": "1"}
+    env, warnings = Network().environment(shell)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert "ROS_STATIC_PEERS" not in env and "ROS_DISCOVERY_SERVER" not in env and "ROS_LOCALHOST_ONLY" not in env
+    assert len(warnings) == 3 and all("overridden" in w for w in warnings), warnings
+    assert "ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET from the environment is overridden" in warnings[0]
+    # An explicit choice wins over the shell too, and says so.
+    env, warnings = parse_network(["subnet"]).environment(shell)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET" and "ROS_STATIC_PEERS" not in env
+    assert len(warnings) == 3 and "(--network subnet)" in warnings[0]
+    # The user's own Fast DDS profile is kept, with a warning; ours never leaves `local`.
+    env, warnings = Network().environment({"FASTRTPS_DEFAULT_PROFILES_FILE": "/etc/mine.xml"})
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/etc/mine.xml" and "is kept" in warnings[0]
+    local, _ = Network().environment({})
+    env, warnings = parse_network(["subnet"]).environment(local)
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in env
+
+
+def test_bad_network_values_are_refused_with_the_reason() -> None:
+    from seqrank_ros.network import NetworkError, parse_network
+
+    for tokens, match in [(["wifi"], "unknown network 'wifi'"), (["subnet", "10.0.0.1"], "takes no addresses"),
+                          (["peers"], "takes one comma-separated list"), (["peers", "a", "b"], "one comma"),
+                          (["peers", "robot-pc,"], "empty entry"), (["peers", "nowhere"], "does not resolve"),
+                          (["peers", "robot-pc;rm"], "not a host name"),
+                          (["discovery-server", "ds:0"], "not 1..65535"),
+                          (["discovery-server", "ds:http"], "not 1..65535")]:
+        try:
+            parse_network(tokens, resolve=_resolve)
+        except NetworkError as exc:
+            assert match in str(exc), (tokens, str(exc))
+        else:
+            raise AssertionError(f"{tokens} was accepted")
+
+
+def test_the_launcher_keeps_nodes_on_this_host_by_default(tmp_path) -> None:
+    from seqrank_ros.launcher import Launcher
+    from seqrank_ros.network import LOCAL_PROFILE, Network
+
+    params = tmp_path / "params.yaml"
+    params.write_text("{}\n")
+    shell = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+    launcher = Launcher(["teacher"], params, tmp_path / "logs", env=shell)
+    assert launcher.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert launcher.env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(LOCAL_PROFILE) and LOCAL_PROFILE.is_file()
+    assert launcher.network_warnings
+    opened = Launcher(["teacher"], params, tmp_path / "logs", env=shell, network=Network("subnet"))
+    assert opened.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET" and not opened.network_warnings
+
+
+def test_seqrank_up_refuses_a_bad_network_and_writes_nothing(tmp_path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "seqrank_cli.main", "up", "--nodes", "teacher", "--run-dir", str(tmp_path / "run"),
+         "--network", "peers", "no-such-host.invalid"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "peer 'no-such-host.invalid' does not resolve" in proc.stderr
+    assert not (tmp_path / "run").exists()

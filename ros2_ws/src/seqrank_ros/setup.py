@@ -22,7 +22,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", ["config/defaults.yaml"]),
+        ("share/" + package_name + "/config", ["config/defaults.yaml", "config/fastdds_this_host_only.xml"]),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

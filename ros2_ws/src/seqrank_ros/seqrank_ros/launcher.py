@@ -9,6 +9,8 @@ process. The launcher
   than ``max_restarts`` times within ``restart_window`` seconds;
 - gives every node, a respawned one included, the same ``SEQRANK_DATA_DIR`` (the folder of durable
   state: the preference node's label store, the policy's checkpoint), so a respawn resumes;
+- gives every node the discovery settings of one ``seqrank_ros.network.Network``: by default
+  ``local``, this host only, whatever the environment says (``seqrank up --network`` opens more);
 - shuts down cleanly on Ctrl-C or SIGTERM: SIGINT to every node, SIGKILL after a grace period;
   children also get SIGKILL from the kernel if the launcher itself is killed (PR_SET_PDEATHSIG),
   so no node is ever orphaned.
@@ -30,6 +32,7 @@ from typing import Callable
 import yaml
 
 from seqrank_core.paths import DATA_DIR_ENV  # noqa: E402 (the data folder has one owner)
+from seqrank_ros.network import Network
 from seqrank_ros.registry import DEFAULT_NODES, NODES, UP_NODES  # noqa: E402
 
 #: Node name -> module (``python -m``), from the one registry (``seqrank_ros.registry``). All
@@ -93,7 +96,8 @@ class Launcher:
 
     def __init__(self, nodes: list[str], params_file: Path, log_dir: Path, env: dict[str, str] | None = None,
                  max_restarts: int = 5, restart_window: float = 60.0, grace: float = 8.0,
-                 echo: Callable[[str], None] = print, data_dir: Path | None = None) -> None:
+                 echo: Callable[[str], None] = print, data_dir: Path | None = None,
+                 network: Network | None = None) -> None:
         unknown = sorted(set(nodes) - set(NODE_MODULES))
         if unknown:
             raise ValueError(f"unknown node(s) {unknown}; choose from {sorted(NODE_MODULES)}")
@@ -102,7 +106,10 @@ class Launcher:
             raise ValueError(f"node(s) {missing} are not part of this checkout")
         self.children = [_Child(n, NODE_MODULES[n]) for n in nodes]
         self.params_file, self.log_dir = params_file, log_dir
-        self.env = dict(os.environ if env is None else env)
+        #: who the nodes may reach (default: this host only); ``network_warnings``: what of
+        #: ``env`` it overrode or kept (``seqrank up`` prints them)
+        self.network = network if network is not None else Network()
+        self.env, self.network_warnings = self.network.environment(os.environ if env is None else env)
         if data_dir is not None:
             self.env[DATA_DIR_ENV] = str(data_dir)
         #: SEQRANK_DATA_DIR of every node (None: each node's own default)
