@@ -19,7 +19,9 @@ each relabelling (``reward_normalization``): ``scale`` divides by its std and ke
 absorbing padding of terminated episodes pins r_hat's zero to "episode over", which is what the
 DQN's terminal bootstrap of 0 assumes), ``standardize`` also subtracts the mean, ``none`` keeps
 raw r_hat. The statistics stay frozen until the next relabelling, so a transition stored
-between two models is scaled like the replay around it.
+between two models is scaled like the replay around it. With an ensemble reward model,
+``pessimism_beta`` > 0 relabels with the pessimistic r_hat = mean - beta * std over its members
+(per step, before the normalisation), so the DQN is not drawn to what the members dispute.
 
 When the DQN may learn: after ``dqn.learning_starts`` transitions, every ``dqn.train_frequency``
 transitions, and with a learned reward only once a reward model trained on at least
@@ -30,6 +32,7 @@ noise, nor on a pre-trained policy before its first (or first good enough) rewar
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -63,6 +66,9 @@ class LearnerConfig:
     """With a learned reward, the DQN takes no gradient step until the reward model was trained
     on at least this many answers (0: from the first model). In fine-tuning this keeps a model
     of a first session's 20 answers from overwriting the pre-trained Q-function."""
+    pessimism_beta: float = 0.0
+    """beta: relabel with mean - beta * std of r_hat over the reward model's ensemble members, per
+    step (0: the ensemble mean; needs ``ensemble_size >= 2`` to change anything)."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -76,6 +82,8 @@ class LearnerConfig:
             raise ValueError(f"total_steps must be >= 1, got {self.total_steps!r}")
         if self.min_reward_answers < 0:
             raise ValueError(f"min_reward_answers must be >= 0, got {self.min_reward_answers!r}")
+        if not (math.isfinite(self.pessimism_beta) and self.pessimism_beta >= 0):
+            raise ValueError(f"pessimism_beta must be finite and >= 0, got {self.pessimism_beta!r}")
 
 
 class StepResult(NamedTuple):
@@ -135,9 +143,14 @@ class ActingLearner:
         """Normalised r_hat(s, a, s') of one step (0 before the first reward model)."""
         if self.reward_model is None:
             return 0.0
-        raw = float(self.reward_model.step_rewards(np.asarray(obs, np.float32)[None], np.array([int(action)]),
-                                                   np.asarray(next_obs, np.float32)[None])[0])
+        raw = float(self._reward_fn(np.asarray(obs, np.float32)[None], np.array([int(action)]),
+                                    np.asarray(next_obs, np.float32)[None])[0])
         return (raw - self.reward_mean) / self.reward_std
+
+    def _reward_fn(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
+        """Raw r_hat per step of the installed model: the ensemble mean, pessimistic with beta."""
+        assert self.reward_model is not None
+        return self.reward_model.step_rewards(obs, actions, next_obs, pessimism=self.config.pessimism_beta)
 
     def may_learn(self) -> bool:
         """Whether the transition just observed is followed by a gradient step (module docstring)."""
@@ -172,6 +185,10 @@ class ActingLearner:
         """Install reward model ``version`` (trained on ``answers`` answers) and relabel the whole
         replay with it (PEBBLE), refitting the normalisation first; returns the relabelling's
         statistics."""
+        if self.config.pessimism_beta and len(model.members) < 2:
+            warnings.warn(f"pessimism_beta {self.config.pessimism_beta} with a reward model of "
+                          f"{len(model.members)} member: no spread, the relabelling is the plain r_hat",
+                          stacklevel=2)
         self.reward_model, self.reward_model_version = model, int(version)
         self.reward_model_answers = int(answers)
         self.reward_mean, self.reward_std = 0.0, 1.0
@@ -180,7 +197,7 @@ class ActingLearner:
         if not self.learned or n == 0:
             return {"reward_mean": 0.0, "reward_std": 1.0, "reward_raw_mean": math.nan,
                     "reward_true_correlation": math.nan}
-        buf.relabel(model.step_rewards)
+        buf.relabel(self._reward_fn)
         raw = buf.rewards[:n].copy()
         if self.config.reward_normalization != "none" and n > 1:
             self.reward_mean = float(raw.mean()) if self.config.reward_normalization == "standardize" else 0.0

@@ -20,6 +20,11 @@ Confirming re-asks (``confirm_fraction`` > 0, off by default): a share of the an
 and the same pair asked again, sides swapped, before the answer enters the ranking
 (``seqrank_core.confirmation``); with 0 the queries and the rng draws are exactly as without.
 
+Disagreement sampling (``challenger_selection="disagreement"``, off by default): the challenger
+is the most disputed of a few uniform candidates under the reward-model ensemble (B-Pref's
+disagreement sampling, here choosing the challenger). It changes only which segments are drawn:
+the log names them, so a restore replays it without drawing.
+
 Persistence: the answer log is the source of truth. ``state_dict()`` is JSON-able (segments
 as lists, model weights base64); ``from_state_dict`` replays the log through the same
 comparison code and rebuilds the trees, closure and counters exactly.
@@ -28,6 +33,7 @@ comparison code and rebuilds the trees, closure and counters exactly.
 from __future__ import annotations
 
 import base64
+import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable
 
@@ -35,11 +41,13 @@ import numpy as np
 
 from seqrank_core.comparison import METHODS, ComparisonMethod, RankingView, make_method
 from seqrank_core.confirmation import CONFIRMED, DECLINED, DISAGREED, confirms, resolve
-from seqrank_core.reward_model import PairDataset, RewardModel, RewardModelConfig, TrainReport
+from seqrank_core.reward_model import (PairDataset, RewardModel, RewardModelConfig, TrainReport,
+                                        segment_next_observations)
 from seqrank_core.segments import Label, Segment, SegmentConfig, SegmentReplay
 from seqrank_core.teachers import ScriptedTeacher
 
 __all__ = [
+    "CHALLENGER_SELECTIONS",
     "AnswerRecord",
     "CollectorConfig",
     "RewardTraining",
@@ -48,6 +56,9 @@ __all__ = [
     "Status",
     "SubmitResult",
 ]
+
+
+CHALLENGER_SELECTIONS = ("uniform", "disagreement")
 
 
 @dataclass(frozen=True)
@@ -95,6 +106,15 @@ class CollectorConfig:
     """Answers after which no more queries are asked (0: no limit)."""
     max_draw_attempts: int = 20
     """Draws tried to find a window new to the session; after that no query is made yet."""
+    challenger_selection: str = "uniform"
+    """How a fresh challenger is drawn: ``uniform`` (from the segment replay, the paper's) or
+    ``disagreement`` (B-Pref's disagreement sampling: of ``disagreement_candidates`` uniform
+    windows, the one whose predicted return the reward-model ensemble disputes most, std over
+    members; a query of two fresh segments, every pairwise one, takes the candidate pair with the
+    largest std of the predicted preference probability). Needs ``reward.ensemble_size >= 2``;
+    uniform until the first reward model."""
+    disagreement_candidates: int = 10
+    """``disagreement``: candidate windows (pairs, for two fresh segments) drawn per query."""
     segment: SegmentConfig = field(default_factory=SegmentConfig)
     """Segment length H, sampling and replay capacity."""
     reward: RewardModelConfig = field(default_factory=RewardModelConfig)
@@ -123,6 +143,17 @@ class CollectorConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.max_draw_attempts < 1:
             raise ValueError(f"max_draw_attempts must be >= 1, got {self.max_draw_attempts}")
+        if self.challenger_selection not in CHALLENGER_SELECTIONS:
+            raise ValueError(f"challenger_selection must be one of {CHALLENGER_SELECTIONS}, "
+                             f"got {self.challenger_selection!r}")
+        if self.challenger_selection == "disagreement" and self.reward.ensemble_size < 2:
+            raise ValueError(f"challenger_selection='disagreement' needs an ensemble to disagree: "
+                             f"reward.ensemble_size must be >= 2, got {self.reward.ensemble_size}")
+        if self.disagreement_candidates < 1:
+            raise ValueError(f"disagreement_candidates must be >= 1, got {self.disagreement_candidates}")
+        if self.reinit_reward_model and self.reward.keep_optimizer:
+            warnings.warn("reward.keep_optimizer with reinit_reward_model: each re-initialised model "
+                          "starts with a fresh optimiser, so nothing is kept", stacklevel=2)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CollectorConfig:
@@ -307,24 +338,32 @@ class PreferenceCollector:
         if not self.replay.can_sample() or self._schedule_wait():
             return None
         defender_id = self._method.defender()
-        taken = set(self._session_windows)
-        if defender_id is None:
-            defender = self._draw(taken)
-            if defender is None:
-                return None
-        else:
-            defender = self._segments[defender_id]
-        taken.add((defender.episode, defender.start_step))
-        # The challenger is always a window new to this session (M = N + 1 segments per
-        # session): comparing a window with itself, or re-asking a ranked one, adds nothing.
-        # A method may pin it instead (insertion: the segment whose bracket is still open).
         challenger_id = self._method.challenger()
-        if challenger_id is not None:
-            challenger = self._segments[challenger_id]
+        taken = set(self._session_windows)
+        if defender_id is None and challenger_id is None and self._by_disagreement():
+            pair = self._draw_disputed_pair(taken)
+            if pair is None:
+                return None
+            defender, challenger = pair
         else:
-            challenger = self._draw(taken)
-        if challenger is None:
-            return None
+            if defender_id is None:
+                defender = self._draw(taken)
+                if defender is None:
+                    return None
+            else:
+                defender = self._segments[defender_id]
+            taken.add((defender.episode, defender.start_step))
+            # The challenger is always a window new to this session (M = N + 1 segments per
+            # session): comparing a window with itself, or re-asking a ranked one, adds nothing.
+            # A method may pin it instead (insertion: the segment whose bracket is still open).
+            if challenger_id is not None:
+                challenger = self._segments[challenger_id]
+            elif self._by_disagreement():
+                challenger = self._draw_disputed(taken)
+            else:
+                challenger = self._draw(taken)
+            if challenger is None:
+                return None
         for seg in (defender, challenger):
             self._session_windows.add((seg.episode, seg.start_step))
             self._segments[seg.segment_id] = seg
@@ -393,6 +432,55 @@ class PreferenceCollector:
             if (seg.episode, seg.start_step) not in taken:
                 return seg
         return None
+
+    def _by_disagreement(self) -> bool:
+        """Whether fresh segments are chosen by ensemble disagreement now (a model exists)."""
+        return self.config.challenger_selection == "disagreement" and self.reward_model_version > 0
+
+    def _candidates(self, taken: set[tuple[int, int]], count: int) -> list[Segment]:
+        """Up to ``count`` uniform draws, windows new to ``taken`` and distinct."""
+        seen, found = set(taken), []
+        for _ in range(count):
+            seg = self._draw(seen)
+            if seg is None:
+                break
+            seen.add((seg.episode, seg.start_step))
+            found.append(seg)
+        return found
+
+    def _member_returns(self, segments: list[Segment]) -> np.ndarray | None:
+        """float[k, S]: each ensemble member's predicted return of ``segments`` (None when the
+        model cannot score them: a potential model and a segment without its next state)."""
+        nxt = np.stack([segment_next_observations(s) for s in segments])
+        if self.reward_model.needs_next_observations and not np.all(np.isfinite(nxt)):
+            return None
+        return self.reward_model.member_segment_returns(
+            np.stack([s.observations for s in segments]), np.stack([s.actions for s in segments]).astype(np.int64),
+            np.stack([s.mask for s in segments]), nxt).astype(np.float64)
+
+    def _draw_disputed(self, taken: set[tuple[int, int]]) -> Segment | None:
+        """The challenger the ensemble disputes most: of ``disagreement_candidates`` uniform
+        windows, the one with the largest std of its predicted return over the members."""
+        found = self._candidates(taken, self.config.disagreement_candidates)
+        returns = self._member_returns(found) if len(found) > 1 else None
+        if returns is None:
+            return found[0] if found else None
+        return found[int(np.argmax(returns.std(0)))]
+
+    def _draw_disputed_pair(self, taken: set[tuple[int, int]]) -> tuple[Segment, Segment] | None:
+        """Two fresh segments as B-Pref's disagreement sampling picks a pair: of
+        ``disagreement_candidates`` uniform pairs, the one whose predicted preference
+        probability sigmoid(R_a - R_b) has the largest std over the members."""
+        found = self._candidates(taken, 2 * self.config.disagreement_candidates)
+        n_pairs = len(found) // 2
+        if n_pairs == 0:
+            return None
+        returns = self._member_returns(found[: 2 * n_pairs]) if n_pairs > 1 else None
+        best = 0
+        if returns is not None:
+            prob = 0.5 * (1.0 + np.tanh(0.5 * (returns[:, 0::2] - returns[:, 1::2])))  # sigmoid
+            best = int(np.argmax(prob.std(0)))
+        return found[2 * best], found[2 * best + 1]
 
     # ------------------------------------------------------------------ answers
     def submit(self, query_id: int, label: int, source: str = "",
@@ -559,8 +647,7 @@ class PreferenceCollector:
         data = self.pair_dataset()
         if data.n_pairs == 0:
             raise ValueError("no labelled pairs yet")
-        model = (self._new_reward_model() if self.config.reinit_reward_model
-                 else RewardModel.from_bytes(self.reward_model.to_bytes()))
+        model = self._new_reward_model() if self.config.reinit_reward_model else self.reward_model.copy()
         if self.config.holdout_by == "session":
             train_rows, held_rows = self._session_split(data)
         else:

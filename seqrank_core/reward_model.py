@@ -8,10 +8,14 @@ preferred, 0.5 = EQUAL). Steps a segment's ``mask`` marks as the absorbing termi
 (padding past a terminated episode's end, see ``segments.py``) have reward exactly 0: this pins
 the offset Bradley-Terry leaves free to the value of having ended the episode, which is what a
 DQN that bootstraps 0 after termination assumes. Observations are standardised with a mean and
-std fitted on the real steps of the training segments at each :meth:`RewardModel.train`
-(``normalize_inputs``; the push task's positions are ~0.1 m) and saved with the weights. An
-optional ensemble of ``k`` members (independent initialisation and
-batch order) is averaged at prediction time.
+std fitted on the real steps of the training segments (``normalize_inputs``; the push task's
+positions are ~0.1 m), at each :meth:`RewardModel.train` or once, at the first
+(``normalization``), and saved with the weights. An optional ensemble of ``k`` members
+(independent initialisation and batch order) is averaged at prediction time; its spread is
+what disagreement sampling (``CollectorConfig.challenger_selection``) and pessimistic
+relabelling (``step_rewards(pessimism=...)``) use. With ``keep_optimizer`` each member's Adam
+state carries from one training to the next on the model object (:meth:`RewardModel.copy`
+keeps it; ``to_bytes``, what the policy receives, does not carry it).
 
 Two input forms (``RewardModelConfig.inputs``):
 
@@ -28,6 +32,7 @@ Two input forms (``RewardModelConfig.inputs``):
 
 from __future__ import annotations
 
+import copy
 import io
 import math
 from dataclasses import asdict, dataclass
@@ -37,9 +42,10 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["PairDataset", "REWARD_INPUTS", "RewardModel", "RewardModelConfig", "TrainReport"]
+__all__ = ["NORMALIZATIONS", "PairDataset", "REWARD_INPUTS", "RewardModel", "RewardModelConfig", "TrainReport"]
 
 REWARD_INPUTS = ("state_action", "potential")
+NORMALIZATIONS = ("every_train", "first_train")
 
 
 @dataclass(frozen=True)
@@ -65,6 +71,14 @@ class RewardModelConfig:
     ``P = (1 - eps) sigmoid(R_l - R_r) + eps / 2``); 0 is the plain loss, exactly."""
     normalize_inputs: bool = True
     """Standardise observations with statistics of the training segments (fitted in ``train``)."""
+    normalization: str = "every_train"
+    """When ``normalize_inputs`` fits the mean/std: ``every_train`` (refit on the segments of each
+    training, so the inputs of a continued network shift a little every session) or
+    ``first_train`` (fitted on the first training's segments, then frozen; saved in the bytes)."""
+    keep_optimizer: bool = False
+    """Carry each member's Adam state (moments, step count) from one ``train`` to the next, one
+    optimiser over the run; off: a fresh Adam per training. Held on the model object, not in
+    ``to_bytes``: a model rebuilt from bytes (a restart) starts with fresh moments."""
     inputs: str = "state_action"
     """``state_action``: r_hat(s, a), the paper's; ``potential``: r_hat(s, a, s') =
     Phi(s') - Phi(s) + b(s, a, s' - s), telescoping and bounded (module docstring)."""
@@ -92,6 +106,8 @@ class RewardModelConfig:
             raise ValueError(f"label_noise must be in [0, 1), got {self.label_noise}")
         if self.inputs not in REWARD_INPUTS:
             raise ValueError(f"inputs must be one of {REWARD_INPUTS}, got {self.inputs!r}")
+        if self.normalization not in NORMALIZATIONS:
+            raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {self.normalization!r}")
         for name in ("potential_bound", "step_bound"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -250,6 +266,9 @@ class RewardModel:
         self.config = config or RewardModelConfig()
         self.obs_mean = np.zeros(obs_dim, dtype=np.float32)  #: input standardisation (identity
         self.obs_std = np.ones(obs_dim, dtype=np.float32)  #: until the first ``train``)
+        self.normalization_fitted = False  #: whether obs_mean/obs_std were fitted on data
+        #: Each member's Adam ``state_dict`` after the last training (``keep_optimizer``; else None).
+        self.optimizer_states: list[dict[str, Any]] | None = None
         # Initialise from our own seed without touching torch's global generator.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(seed))
@@ -307,15 +326,43 @@ class RewardModel:
         # Floor: a constant input (std 0) must not blow up; 1e-3 of the largest spread.
         std = obs.std(0)
         self.obs_std = np.maximum(std, 1e-3 * max(float(std.max()), 1e-6)).astype(np.float32)
+        self.normalization_fitted = True
 
-    def step_rewards(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray | None = None) -> np.ndarray:
-        """Predicted reward per step: ``obs`` float32[N, obs_dim], ``actions`` int64[N], ``next_obs``
-        float32[N, obs_dim] (needed by the ``potential`` form; ignored otherwise) -> float32[N]
-        (ensemble mean). This is the ``reward_fn`` for DQN relabelling."""
+    def _member_steps(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray | None) -> torch.Tensor:
         x = self._features(obs, actions, next_obs)
         with torch.no_grad():
-            r = torch.stack([m(*x) for m in self.members]).mean(0)
-        return r.numpy().astype(np.float32)
+            return torch.stack([m(*x) for m in self.members])
+
+    def step_rewards(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray | None = None,
+                     pessimism: float = 0.0) -> np.ndarray:
+        """Predicted reward per step: ``obs`` float32[N, obs_dim], ``actions`` int64[N], ``next_obs``
+        float32[N, obs_dim] (needed by the ``potential`` form; ignored otherwise) -> float32[N]
+        (ensemble mean; with ``pessimism`` beta, mean - beta * std over the members, ddof 0).
+        This is the ``reward_fn`` for DQN relabelling."""
+        r = self._member_steps(obs, actions, next_obs)
+        out = r.mean(0)
+        if pessimism:
+            out = out - float(pessimism) * r.std(0, correction=0)
+        return out.numpy().astype(np.float32)
+
+    def member_step_rewards(self, obs: np.ndarray, actions: np.ndarray,
+                            next_obs: np.ndarray | None = None) -> np.ndarray:
+        """float32[k, N]: each ensemble member's per-step reward (as :meth:`step_rewards`)."""
+        return self._member_steps(obs, actions, next_obs).numpy().astype(np.float32)
+
+    def member_segment_returns(
+        self, observations: np.ndarray, actions: np.ndarray, mask: np.ndarray | None = None,
+        next_observations: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """float32[k, S]: each ensemble member's predicted segment return (as :meth:`segment_returns`)."""
+        return self._member_returns(observations, actions, mask, next_observations).numpy().astype(np.float32)
+
+    def _member_returns(self, observations: np.ndarray, actions: np.ndarray, mask: np.ndarray | None,
+                        next_observations: np.ndarray | None) -> torch.Tensor:
+        x = self._features(observations, actions, next_observations)
+        m_t = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=np.float32))
+        with torch.no_grad():
+            return torch.stack([(m(*x) if m_t is None else m(*x) * m_t).sum(-1) for m in self.members])
 
     def segment_returns(
         self, observations: np.ndarray, actions: np.ndarray, mask: np.ndarray | None = None,
@@ -324,10 +371,7 @@ class RewardModel:
         """Predicted return of each segment: float32[S, H, obs_dim], int64[S, H] -> float32[S];
         ``mask`` float32[S, H] zeroes the absorbing steps; ``next_observations`` [S, H, obs_dim]
         for the ``potential`` form."""
-        x = self._features(observations, actions, next_observations)
-        m_t = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=np.float32))
-        with torch.no_grad():
-            r = torch.stack([(m(*x) if m_t is None else m(*x) * m_t).sum(-1) for m in self.members]).mean(0)
+        r = self._member_returns(observations, actions, mask, next_observations).mean(0)
         return r.numpy().astype(np.float32)
 
     def pair_accuracy(self, data: PairDataset) -> float:
@@ -359,7 +403,7 @@ class RewardModel:
         max_epochs = cfg.max_epochs if epochs is None else epochs
         if max_epochs < 1:
             raise ValueError(f"epochs must be >= 1, got {max_epochs}")
-        if cfg.normalize_inputs:
+        if cfg.normalize_inputs and (cfg.normalization == "every_train" or not self.normalization_fitted):
             self.fit_normalization(data.observations, data.mask)
         obs_all, act_all, next_all = self._features(data.observations, data.actions,
                                                     data.next_observations)  # [S, H, ...]
@@ -374,6 +418,9 @@ class RewardModel:
                 torch.optim.Adam(m.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
                 for m in self.members
             ]
+        if cfg.keep_optimizer and self.optimizer_states is not None:
+            for opt, state in zip(optims, self.optimizer_states):
+                opt.load_state_dict(copy.deepcopy(state))  # load_state_dict would share its tensors
         loss_value = float("nan")
         epoch = 0
         for epoch in range(1, max_epochs + 1):
@@ -397,6 +444,8 @@ class RewardModel:
             loss_value = total / (n * len(self.members))
             if self.pair_accuracy(data if stop_data is None else stop_data) >= cfg.target_accuracy:
                 break
+        if cfg.keep_optimizer:
+            self.optimizer_states = [copy.deepcopy(opt.state_dict()) for opt in optims]
         return TrainReport(
             epochs=epoch,
             loss=loss_value,
@@ -407,6 +456,13 @@ class RewardModel:
         )
 
     # ------------------------------------------------------------ serialisation
+    def copy(self) -> RewardModel:
+        """An independent copy: weights, normalisation and the optimiser state (``keep_optimizer``),
+        so that training the copy continues this model's optimiser (``PreferenceCollector``)."""
+        model = RewardModel.from_bytes(self.to_bytes())
+        model.optimizer_states = copy.deepcopy(self.optimizer_states)
+        return model
+
     def to_bytes(self) -> bytes:
         """Config, sizes and weights as bytes (what ``RewardModel.msg`` carries)."""
         buf = io.BytesIO()
@@ -419,6 +475,7 @@ class RewardModel:
                 "members": [m.state_dict() for m in self.members],
                 "obs_mean": torch.from_numpy(self.obs_mean.copy()),
                 "obs_std": torch.from_numpy(self.obs_std.copy()),
+                "normalization_fitted": self.normalization_fitted,
             },
             buf,
         )
@@ -436,4 +493,7 @@ class RewardModel:
         if "obs_mean" in state:  # blobs written before input normalisation have none
             model.obs_mean = state["obs_mean"].numpy().astype(np.float32)
             model.obs_std = state["obs_std"].numpy().astype(np.float32)
+        # Blobs written before the flag: fitted unless the statistics are still the identity.
+        model.normalization_fitted = bool(state.get("normalization_fitted", "obs_mean" in state and not (
+            np.all(model.obs_mean == 0) and np.all(model.obs_std == 1))))
         return model

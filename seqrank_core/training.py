@@ -128,6 +128,15 @@ class TrainConfig:
     min_reward_answers: int = 0
     """The DQN learns only from a reward model trained on at least this many answers (0: from
     the first model; ``seqrank_core.learner.LearnerConfig.min_reward_answers``)."""
+    challenger_selection: str = "uniform"
+    """``uniform`` (the paper's) or ``disagreement``: the challenger the reward-model ensemble
+    disputes most of ``disagreement_candidates`` draws (needs ``--reward-model-ensemble-size`` >= 2;
+    ``CollectorConfig.challenger_selection``)."""
+    disagreement_candidates: int = 10
+    """Candidates per query of ``challenger_selection=disagreement``."""
+    pessimism_beta: float = 0.0
+    """Relabel the DQN replay with mean - beta * std over the reward ensemble's members (0: the
+    mean; ``seqrank_core.learner.LearnerConfig.pessimism_beta``)."""
     reward_normalization: str = "scale"
     """How r_hat is normalised over the replay at each relabelling: ``scale`` divides by its std
     (keeps the zero, which the absorbing padding pins to "episode over"); ``standardize`` also
@@ -186,6 +195,7 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         self.teacher_config()  # validates the overrides (TeacherConfig raises ValueError)
         self.collector_config()  # validates segment and collector fields
+        self.learner_config()  # validates the learner's fields (pessimism_beta)
         if self.reward == "learned" and self.feedback_budget % self.answers_per_session:
             warnings.warn(
                 f"feedback_budget {self.feedback_budget} is not a multiple of answers_per_session "
@@ -206,7 +216,7 @@ class TrainConfig:
         """The acting learner's config for this run."""
         return LearnerConfig(mode="train", reward_source=self.reward,
                              reward_normalization=self.reward_normalization, total_steps=self.steps,
-                             min_reward_answers=self.min_reward_answers)
+                             min_reward_answers=self.min_reward_answers, pessimism_beta=self.pessimism_beta)
 
     def collector_config(self) -> CollectorConfig:
         """The preference collector's config for this run: the session schedule (first session
@@ -224,6 +234,8 @@ class TrainConfig:
             holdout_fraction=self.holdout_fraction,
             holdout_by=self.holdout_by,
             stop_on=self.stop_on,
+            challenger_selection=self.challenger_selection,
+            disagreement_candidates=self.disagreement_candidates,
             reward_seed=self.seed,
             segment=SegmentConfig(length=self.segment_length, sampling=self.segment_sampling,
                                   capacity_steps=max(self.steps, self.segment_length),

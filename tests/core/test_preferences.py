@@ -21,7 +21,7 @@ OBS_DIM = 4
 def _collector(method: str = "root", n: int = 10, seed: int = 0, **kw) -> PreferenceCollector:
     cfg = CollectorConfig(
         method=method, answers_per_update=n, segment=SegmentConfig(length=4),
-        reward=RewardModelConfig(hidden=16, max_epochs=5), **kw,
+        reward=kw.pop("reward", RewardModelConfig(hidden=16, max_epochs=5)), **kw,
     )
     c = PreferenceCollector(OBS_DIM, 8, cfg, np.random.default_rng(seed))
     rng = np.random.default_rng(100 + seed)
@@ -274,3 +274,102 @@ def test_early_stop_can_measure_direct_answers_only() -> None:
         CollectorConfig(stop_on="closure")
     with pytest.raises(ValueError, match="carry_ranking"):
         CollectorConfig(holdout_by="session", carry_ranking=True)
+
+
+def _disputed(method: str, selection: str, seed: int = 0, **kw) -> PreferenceCollector:
+    cfg = CollectorConfig(
+        method=method, answers_per_update=5, challenger_selection=selection, disagreement_candidates=4,
+        segment=SegmentConfig(length=4), reward=RewardModelConfig(hidden=16, max_epochs=5, ensemble_size=3), **kw,
+    )
+    c = PreferenceCollector(OBS_DIM, 8, cfg, np.random.default_rng(seed))
+    rng = np.random.default_rng(100 + seed)
+    w = np.arange(1, OBS_DIM + 1, dtype=np.float64)
+    for ep in range(30):
+        obs = rng.normal(size=(12, OBS_DIM)).astype(np.float32)
+        c.add_episode(ep, obs, rng.integers(8, size=12), (obs @ w).astype(np.float32))
+    return c
+
+
+def _return_std(c: PreferenceCollector, segments) -> np.ndarray:
+    returns = c.reward_model.member_segment_returns(
+        np.stack([s.observations for s in segments]), np.stack([s.actions for s in segments]),
+        np.stack([s.mask for s in segments]))
+    return returns
+
+
+def test_disagreement_needs_an_ensemble_and_valid_counts() -> None:
+    with pytest.raises(ValueError, match="ensemble_size must be >= 2, got 1"):
+        CollectorConfig(challenger_selection="disagreement")
+    with pytest.raises(ValueError, match="challenger_selection must be one of"):
+        CollectorConfig(challenger_selection="entropy")
+    with pytest.raises(ValueError, match="disagreement_candidates"):
+        CollectorConfig(challenger_selection="disagreement", disagreement_candidates=0,
+                        reward=RewardModelConfig(ensemble_size=2))
+
+
+@pytest.mark.parametrize("method", ["pairwise", "sequential", "root", "insertion"])
+def test_disagreement_picks_the_most_disputed_challenger_and_is_uniform_before_a_model(method: str) -> None:
+    uniform, disputed = _disputed(method, "uniform"), _disputed(method, "disagreement")
+    teacher, rng_u, rng_d = make_teacher("oracle"), np.random.default_rng(7), np.random.default_rng(7)
+    for _ in range(5):  # the first session: no model yet, so the very same queries
+        qu, qd = uniform.get_query(), disputed.get_query()
+        assert (qu.left.segment_id, qu.right.segment_id) == (qd.left.segment_id, qd.right.segment_id)
+        uniform.submit(qu.query_id, teacher.answer(qu.left, qu.right, rng_u))
+        disputed.submit(qd.query_id, teacher.answer(qd.left, qd.right, rng_d))
+    assert disputed.reward_model_version == 1
+    drawn: list[list] = []
+    candidates = disputed._candidates
+
+    def spy(taken, count):
+        found = candidates(taken, count)
+        drawn.append(found)
+        return found
+
+    disputed._candidates = spy  # type: ignore[method-assign]
+    for _ in range(10):
+        before = len(drawn)
+        q = disputed.get_query()
+        d, ch = (q.left, q.right) if q.defender_side == Label.LEFT else (q.right, q.left)
+        if len(drawn) > before:
+            found = drawn[-1]
+            returns = _return_std(disputed, found)
+            if disputed.method.defender() is None:
+                # two fresh segments: the pair whose preference probability is most disputed
+                assert len(found) == 8
+                prob = 1 / (1 + np.exp(-(returns[:, 0::2] - returns[:, 1::2])))
+                best = int(np.argmax(prob.std(0)))
+                assert {d.segment_id, ch.segment_id} == {found[2 * best].segment_id, found[2 * best + 1].segment_id}
+            else:
+                assert len(found) == 4
+                assert ch.segment_id == found[int(np.argmax(returns.std(0)))].segment_id
+        else:
+            assert method == "insertion"  # only a pinned challenger is not drawn
+        disputed.submit(q.query_id, teacher.answer(q.left, q.right, rng_d))
+    assert len(drawn) >= (2 if method == "insertion" else 10)
+
+
+def test_disagreement_selection_survives_restore_without_drawing(monkeypatch) -> None:
+    c = _disputed("root", "disagreement")
+    _answer_all(c, 12)  # two sessions trained, the third under way
+    assert c.reward_model_version == 2 and c.get_query() is not None
+    state = json.loads(json.dumps(c.state_dict()))
+
+    def no_draw(self, taken, count):
+        raise AssertionError("restoring must replay the answer log, not draw")
+
+    monkeypatch.setattr(PreferenceCollector, "_candidates", no_draw)
+    back = PreferenceCollector.from_state_dict(state, np.random.default_rng(1))
+    assert back.labelled_pairs() == c.labelled_pairs()
+    assert back.get_query().query_id == c.get_query().query_id
+    assert (back.get_query().left.segment_id, back.get_query().right.segment_id) == \
+        (c.get_query().left.segment_id, c.get_query().right.segment_id)
+
+
+def test_keep_optimizer_carries_through_the_collector_training_jobs() -> None:
+    c = _collector("root", n=5, reward=RewardModelConfig(hidden=16, max_epochs=3, target_accuracy=2.0,
+                                                         keep_optimizer=True, batch_size=1024))
+    _answer_all(c, 5)
+    steps = int(c.reward_model.optimizer_states[0]["state"][0]["step"])
+    assert steps == 3  # one batch per epoch
+    _answer_all(c, 5)
+    assert int(c.reward_model.optimizer_states[0]["state"][0]["step"]) == 6

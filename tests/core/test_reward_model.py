@@ -220,3 +220,80 @@ def test_label_noise_option_trains() -> None:
     assert math.isfinite(report.loss) and report.heldout_accuracy > 0.8, report
     clone = RewardModel.from_bytes(model.to_bytes())
     assert clone.config.label_noise == 0.2
+
+
+def _adam_steps(model: RewardModel) -> list[int]:
+    """Adam's step count of each member's first parameter, from the kept optimiser state."""
+    assert model.optimizer_states is not None
+    return [int(state["state"][0]["step"]) for state in model.optimizer_states]
+
+
+def test_keep_optimizer_continues_adam_across_trainings_and_copies() -> None:
+    rng = np.random.default_rng(9)
+    data, _ = _linear_dataset(rng, 60, 100)  # 100 pairs, batches of 32: 4 steps per epoch
+    cfg = RewardModelConfig(hidden=16, ensemble_size=2, batch_size=32, target_accuracy=2.0, keep_optimizer=True)
+    model = RewardModel(OBS_DIM, N_ACTIONS, cfg, seed=0)
+    model.train(data, rng, epochs=3)
+    assert _adam_steps(model) == [12, 12]
+    job = model.copy()  # what PreferenceCollector.start_training trains
+    job.train(data, rng, epochs=2)
+    assert _adam_steps(job) == [20, 20]  # the second training continued the first's optimiser
+    assert _adam_steps(model) == [12, 12]  # and the copy's state is its own
+    exp_avg = job.optimizer_states[0]["state"][0]["exp_avg"]
+    assert exp_avg is not model.optimizer_states[0]["state"][0]["exp_avg"]
+    # Not in the bytes: a model rebuilt from them (a restart, the policy's copy) starts afresh.
+    assert RewardModel.from_bytes(job.to_bytes()).optimizer_states is None
+    fresh = RewardModel(OBS_DIM, N_ACTIONS, RewardModelConfig(hidden=16, batch_size=32, target_accuracy=2.0), seed=0)
+    fresh.train(data, rng, epochs=3)
+    fresh.train(data, rng, epochs=2)
+    assert fresh.optimizer_states is None  # keep_optimizer off: nothing is kept
+
+
+def test_keep_optimizer_off_trains_exactly_as_before() -> None:
+    """The default schedule is unchanged by the option's existence: same weights bit for bit."""
+    data, _ = _linear_dataset(np.random.default_rng(10), 40, 60)
+    out = []
+    for keep in (False, True):
+        model = RewardModel(OBS_DIM, N_ACTIONS, RewardModelConfig(hidden=16, target_accuracy=2.0,
+                                                                  keep_optimizer=keep), seed=1)
+        model.train(data, np.random.default_rng(3), epochs=2)  # one training: nothing to carry yet
+        out.append(model.segment_returns(data.observations, data.actions))
+    np.testing.assert_array_equal(out[0], out[1])
+
+
+def test_first_train_normalization_is_fitted_once_frozen_and_saved() -> None:
+    rng = np.random.default_rng(11)
+    data, _ = _linear_dataset(rng, 80, 120)
+    shifted = data._replace(observations=(data.observations * 3.0 + 1.0).astype(np.float32))
+    for mode, refits in (("first_train", False), ("every_train", True)):
+        model = RewardModel(OBS_DIM, N_ACTIONS, RewardModelConfig(hidden=16, normalization=mode), seed=0)
+        assert not model.normalization_fitted
+        model.train(data, rng, epochs=1)
+        mean, std = model.obs_mean.copy(), model.obs_std.copy()
+        assert model.normalization_fitted
+        clone = RewardModel.from_bytes(model.to_bytes())  # the collector trains such a copy next
+        assert clone.normalization_fitted
+        clone.train(shifted, rng, epochs=1)
+        assert (not np.allclose(clone.obs_mean, mean)) == refits, mode
+        assert (not np.allclose(clone.obs_std, std)) == refits, mode
+        if not refits:
+            np.testing.assert_array_equal(clone.obs_mean, mean)
+            np.testing.assert_array_equal(clone.obs_std, std)
+    with pytest.raises(ValueError, match="normalization must be one of"):
+        RewardModelConfig(normalization="running")
+
+
+def test_pessimistic_step_rewards_are_mean_minus_beta_std_of_the_members() -> None:
+    rng = np.random.default_rng(12)
+    model = RewardModel(OBS_DIM, N_ACTIONS, RewardModelConfig(hidden=16, ensemble_size=3), seed=2)
+    obs = rng.normal(size=(9, OBS_DIM)).astype(np.float32)
+    act = rng.integers(N_ACTIONS, size=9)
+    members = model.member_step_rewards(obs, act)
+    assert members.shape == (3, 9)
+    np.testing.assert_allclose(model.step_rewards(obs, act), members.mean(0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(model.step_rewards(obs, act, pessimism=1.5),
+                               members.mean(0) - 1.5 * members.std(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(model.step_rewards(obs, act, pessimism=0.0), model.step_rewards(obs, act))
+    seg_obs, seg_act = obs[:8].reshape(2, 4, OBS_DIM), act[:8].reshape(2, 4)
+    np.testing.assert_allclose(model.member_segment_returns(seg_obs, seg_act).mean(0),
+                               model.segment_returns(seg_obs, seg_act), rtol=1e-6, atol=1e-6)

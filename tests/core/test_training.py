@@ -266,3 +266,30 @@ def test_a_run_with_confirming_re_asks_and_a_carried_bounded_list(tmp_path: Path
     assert s.confirm_count == 3 * 3 and s.held_query_id == 0  # 6 answers a session: 3 held, 3 confirming
     assert s.conflict_count == s.confirm_count - s.confirmed_count  # a 0.3 flip rate disagrees often
     assert len(seen["order"]) <= 6
+
+
+def test_a_run_with_an_ensemble_disagreement_and_pessimism(tmp_path: Path) -> None:
+    """``--challenger-selection``, ``--pessimism-beta`` and the reward model's optimiser and
+    normalisation options reach the collector and the learner; the replay is relabelled with
+    mean - beta * std over the members."""
+    rm = RewardModelConfig(hidden=32, max_epochs=20, ensemble_size=3, keep_optimizer=True, normalization="first_train")
+    config = _config(tmp_path, steps=400, reward_model=rm, challenger_selection="disagreement",
+                     disagreement_candidates=4, pessimism_beta=1.0, feedback_budget=15, eval_interval=0,
+                     checkpoint_interval=0, final_eval_episodes=2)
+    collector = config.collector_config()
+    assert (collector.challenger_selection, collector.disagreement_candidates) == ("disagreement", 4)
+    assert config.learner_config().pessimism_beta == 1.0
+    seen = {}
+    train(config, env_factory=PointPushEnv, progress=False,
+          on_step=lambda step, learner, service: seen.update(learner=learner, service=service))
+    learner, service = seen["learner"], seen["service"]
+    assert learner.reward_model_version == 3 and service.reward_model.optimizer_states is not None
+    buf = learner.agent.buffer
+    n = len(buf)
+    members = learner.reward_model.member_step_rewards(buf.observations[:n], buf.actions[:n], buf.next_observations[:n])
+    raw = members.mean(0) - members.std(0)
+    np.testing.assert_allclose(buf.rewards[:n], (raw - learner.reward_mean) / learner.reward_std, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="ensemble_size must be >= 2"):
+        _config(tmp_path, challenger_selection="disagreement")
+    with pytest.raises(ValueError, match="pessimism_beta"):
+        _config(tmp_path, pessimism_beta=-1.0)
