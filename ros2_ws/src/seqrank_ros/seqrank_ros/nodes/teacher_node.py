@@ -9,6 +9,7 @@ and equal thresholds follow B-Pref's margin, the mean return of recent episodes 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -39,12 +40,18 @@ class TeacherNodeConfig:
     """Episode length used to scale the margin to a segment (B-Pref's max_episode_steps)."""
     margin_episodes: int = 10
     """Recent episodes averaged for the margin."""
+    request_timeout: float = 10.0
+    """Wall seconds to wait for a /preference/get_query or /preference/submit response before
+    giving the request up and asking anew: a preference node that died with the request is
+    respawned without it, and no response ever comes."""
 
     def __post_init__(self) -> None:
         if self.teacher not in TEACHERS:
             raise ValueError(f"teacher must be one of {sorted(TEACHERS)}, got {self.teacher!r}")
-        if not (math.isfinite(self.period) and self.period > 0):
-            raise ValueError(f"period must be > 0, got {self.period}")
+        for name in ("period", "request_timeout"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be > 0, got {value}")
         if self.max_episode_steps < 1 or self.margin_episodes < 1:
             raise ValueError("max_episode_steps and margin_episodes must be >= 1")
 
@@ -62,11 +69,13 @@ class TeacherNode(Node):
         self.rng = np.random.default_rng(self.config.seed)
         self._returns = RecentReturns(self.config.margin_episodes)
         self._counts = {"answered": 0, "refused": 0, "skipped_no_rewards": 0, "bad_queries": 0,
-                        "dropped_summaries": 0}
+                        "dropped_summaries": 0, "timed_out": 0}
         self._get = self.create_client(GetQuery, names.GET_QUERY)
         self._submit = self.create_client(SubmitPreference, names.SUBMIT)
         self.create_subscription(EpisodeSummary, names.EPISODE, self._on_episode, 10)
         self._in_flight = False
+        #: (client, future, wall time sent) of the request in flight, to give it up on a timeout
+        self._request: tuple | None = None
         self.create_timer(self.config.period, self._tick)
         Diagnostics(self, self._diagnostics)
         self.get_logger().info(f"teacher {self.config.teacher} ready: {self.teacher.config}")
@@ -81,10 +90,35 @@ class TeacherNode(Node):
             self.get_logger().warning(f"/policy/episode dropped: {exc}", throttle_duration_sec=5.0)
 
     def _tick(self) -> None:
-        if self._in_flight or not self._get.service_is_ready() or not self._submit.service_is_ready():
+        if self._in_flight:
+            self._give_up_stale_request()
+            return
+        if not self._get.service_is_ready() or not self._submit.service_is_ready():
             return
         self._in_flight = True
-        self._get.call_async(GetQuery.Request()).add_done_callback(self._on_query)
+        self._call(self._get, GetQuery.Request(), self._on_query)
+
+    def _call(self, client, request, done) -> None:
+        future = client.call_async(request)
+        self._request = (client, future, time.monotonic())
+        future.add_done_callback(done)
+
+    def _give_up_stale_request(self) -> None:
+        """A request without a response after ``request_timeout`` wall seconds is dropped (its
+        late response, if one comes, is ignored) and the next tick asks anew. A submit whose
+        answer the service stored meanwhile is not lost: the next query is simply a new one,
+        and a repeated query id would be refused, never counted twice."""
+        if self._request is None:
+            return
+        client, future, sent = self._request
+        if future.done() or time.monotonic() - sent < self.config.request_timeout:
+            return
+        client.remove_pending_request(future)
+        self._request = None
+        self._in_flight = False
+        self._counts["timed_out"] += 1
+        self.get_logger().warning(f"no response from {client.srv_name} within {self.config.request_timeout:.0f} s "
+                                  "(the preference node restarted?); asking again", throttle_duration_sec=5.0)
 
     def _on_query(self, future) -> None:
         try:
@@ -103,7 +137,7 @@ class TeacherNode(Node):
             label = self.teacher.answer(left, right, self.rng)
             req = SubmitPreference.Request(query_id=res.query_id, label=int(label),
                                            source=f"teacher:{self.config.teacher}")
-            self._submit.call_async(req).add_done_callback(self._on_submitted)
+            self._call(self._submit, req, self._on_submitted)
         except Exception as exc:  # a bad query must not stop the teacher
             self._counts["bad_queries"] += 1
             self.get_logger().error(f"could not answer the query: {exc}", throttle_duration_sec=5.0)
