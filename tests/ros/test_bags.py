@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from tests import processes
 
@@ -154,6 +155,71 @@ def test_truncated_bag_gives_a_clear_error_and_its_intact_part_reads(tmp_path: P
     assert 0 < len(got) < len(sent)
     assert got == ordered[: len(got)], "the intact part is an exact prefix of what was written"
     assert len(got) > len(sent) * 0.8, "only the last chunk may be lost"
+
+
+def test_a_resumed_bag_goes_on_in_a_new_file_beside_the_killed_one(tmp_path: Path) -> None:
+    """What a respawned recorder does (``resume``): the killed writer's files stay, a new file
+    follows them, metadata.yaml names and counts them all; without ``resume`` it is refused."""
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from seqrank_ros.bags.bag_ros import message_definition
+    from seqrank_ros.bags.bagfile import BagError, BagReader, BagTopic, BagWriter, BagWriterConfig
+
+    bag = tmp_path / "run"
+    first, sent = _write_demo_bag(bag, n=400, close=False, chunk_size=2048)
+    first.flush()
+    killed = first.files[0]
+    full = killed.read_bytes()
+    killed.write_bytes(full[: len(full) - 700])  # the process died mid-chunk
+    intact = BagReader(killed, allow_truncated=True).message_count
+    assert 0 < intact < len(sent)
+
+    with pytest.raises(BagError, match="already exists"):
+        BagWriter(bag)
+    w = BagWriter(bag, BagWriterConfig(), resume=True)
+    assert w.earlier_files == 1 and w.files == [bag / "run_0.mcap", bag / "run_1.mcap"]
+    assert w.message_count == intact
+    # Named in metadata.yaml from the start: a reader finds the new file if this writer dies too.
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["relative_file_paths"] == ["run_0.mcap", "run_1.mcap"]
+    w.add_topic(BagTopic("/chatter", "std_msgs/msg/String"), message_definition("std_msgs/msg/String"))
+    later = [serialize_message(String(data=f"after {i}")) for i in range(5)]
+    for i, data in enumerate(later):
+        w.write("/chatter", data, T0 + 10**10 + i)
+    w.close()
+
+    assert killed.read_bytes() == full[: len(full) - 700], "the killed writer's file is left as it was"
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["relative_file_paths"] == ["run_0.mcap", "run_1.mcap"]
+    assert meta["message_count"] == intact + len(later)
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    earlier = {t.name: t.message_count for t in BagReader(killed, allow_truncated=True).topics}
+    assert counts == {**earlier, "/chatter": earlier["/chatter"] + len(later)}
+    reader = BagReader(bag, allow_truncated=True)
+    assert reader.files == [bag / "run_0.mcap", bag / "run_1.mcap"] and reader.message_count == intact + len(later)
+    with open(bag / "run_1.mcap", "rb") as f:  # an independent reader: the new file is whole
+        got = [r.data for r in StreamReader(f).records if isinstance(r, Message)]
+    assert got == later
+
+    (bag / "notes.txt").write_text("not a bag file")
+    with pytest.raises(BagError, match="notes.txt is not one of its files"):
+        BagWriter(bag, resume=True)
+
+
+def test_a_bag_killed_after_a_split_names_its_last_file(tmp_path: Path) -> None:
+    """metadata.yaml names each split's new file when it is opened, not only once it is closed:
+    a reader of a bag whose writer died after a split still finds the last file."""
+    from seqrank_ros.bags.bagfile import BagReader
+
+    bag = tmp_path / "split"
+    w, sent = _write_demo_bag(bag, n=400, close=False, chunk_size=2048, max_file_size=8000)
+    w.flush()
+    assert len(w.files) >= 2
+    reader = BagReader(bag, allow_truncated=True)
+    assert reader.files == w.files and reader.message_count == len(sent)
 
 
 def test_bag_info_and_csv_export(tmp_path: Path) -> None:

@@ -24,3 +24,10 @@ preference:
     confirm_fraction: 0.0
     carry_ranking: false
     insertion_max_list: 0
+
+recorder:
+  ros__parameters:
+    # A recorder that the launcher respawns after a crash records on in the run's bag, in a new
+    # file beside the one the killed recorder left (`seqrank bag record` still refuses a
+    # directory that holds files).
+    resume: true

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,17 +98,30 @@ class BagWriter:
     >>> with BagWriter("bags/demo") as bag:
     ...     bag.add_topic(BagTopic("/chatter", "std_msgs/msg/String"), "string data")
     ...     bag.write("/chatter", cdr_bytes, log_time=time.time_ns())
+
+    A directory that already holds files is refused, unless ``resume=True``: then it must hold
+    this bag's own files (``<name>_<i>.mcap``, ``metadata.yaml``), which stay as they are, and
+    writing goes on in a new file ``<name>_<max i + 1>.mcap``, as after a split. That is how a
+    recorder that was killed and respawned records on in the same bag: the killed recorder's
+    last file lacks its footer (its intact chunks are read with ``allow_truncated``), and the
+    bag's metadata.yaml, rewritten at once, names every file and counts what each one holds.
     """
 
-    def __init__(self, directory: str | Path, config: BagWriterConfig | None = None) -> None:
+    def __init__(self, directory: str | Path, config: BagWriterConfig | None = None, resume: bool = False) -> None:
         self.config = config or BagWriterConfig()
         self.directory = Path(directory)
-        if self.directory.exists() and any(self.directory.iterdir()):
-            raise BagError(f"bag directory {self.directory} already exists and is not empty")
-        self.directory.mkdir(parents=True, exist_ok=True)
         self.name = self.directory.name
         self._topics: dict[str, _TopicState] = {}
         self._files: list[_FileStats] = []
+        #: Topics of the files an earlier writer left (``resume``), with their message counts.
+        self._earlier: dict[str, BagTopic] = {}
+        self._next_index = 0
+        self.earlier_files = 0  #: files an earlier writer of the bag left (``resume``)
+        if self.directory.exists() and any(self.directory.iterdir()):
+            if not resume:
+                raise BagError(f"bag directory {self.directory} already exists and is not empty")
+            self._adopt_earlier_files()
+        self.directory.mkdir(parents=True, exist_ok=True)
         self._stream: _UnbufferedSink | None = None
         self._writer: Writer | None = None
         self._schema_ids: dict[str, int] = {}
@@ -116,8 +130,36 @@ class BagWriter:
         self._open_file()
 
     # ------------------------------------------------------------------ files
+    def _adopt_earlier_files(self) -> None:
+        """Index the files an earlier writer of this bag left (``resume``), in split order."""
+        from seqrank_ros.bags.bag_reader import BagReader  # reading only what it needs
+
+        pattern = re.compile(rf"{re.escape(self.name)}_(\d+)\.mcap")
+        found: dict[int, Path] = {}
+        for path in self.directory.iterdir():
+            match = pattern.fullmatch(path.name)
+            if match:
+                found[int(match.group(1))] = path
+            elif path.name not in ("metadata.yaml", "metadata.yaml.tmp"):
+                raise BagError(f"cannot continue the bag {self.directory}: {path.name} is not one of its "
+                               f"files ({self.name}_<i>.mcap, metadata.yaml)")
+        if not found:
+            raise BagError(f"cannot continue the bag {self.directory}: it holds no {self.name}_<i>.mcap file")
+        for index in sorted(found):
+            reader = BagReader(found[index], allow_truncated=True)
+            stats = _FileStats(found[index].name)
+            if reader.message_count:
+                stats.start, stats.end, stats.count = reader.start_time, reader.end_time, reader.message_count
+            self._files.append(stats)
+            for topic in reader.topics:
+                prev = self._earlier.get(topic.name)
+                self._earlier[topic.name] = with_count(topic, topic.message_count + (prev.message_count if prev else 0))
+        self._next_index = max(found) + 1
+        self.earlier_files = len(self._files)
+
     def _open_file(self) -> None:
-        path = self.directory / f"{self.name}_{len(self._files)}.mcap"
+        path = self.directory / f"{self.name}_{self._next_index}.mcap"
+        self._next_index += 1
         self._stream = _UnbufferedSink(path)
         self._writer = Writer(self._stream, chunk_size=self.config.chunk_size,
                               compression=_COMPRESSION[self.config.compression])
@@ -126,6 +168,11 @@ class BagWriter:
         self._schema_ids = {}
         for state in self._topics.values():
             self._register(state)
+        if len(self._files) > 1:
+            # After a split or on resume: metadata.yaml names the new file at once, so a reader
+            # of a bag whose writer is killed from here on finds every file (not only those
+            # that were closed).
+            self._write_metadata_yaml()
 
     def _close_file(self) -> None:
         assert self._writer is not None and self._stream is not None
@@ -164,13 +211,16 @@ class BagWriter:
     # ------------------------------------------------------------------ API
     @property
     def topics(self) -> list[BagTopic]:
-        """Topics added so far (with their message counts)."""
-        return [with_count(s.topic, s.count) for s in self._topics.values()]
+        """Topics of the bag (with their message counts, earlier files' included)."""
+        out = dict(self._earlier)
+        for name, s in self._topics.items():
+            out[name] = with_count(s.topic, s.count + (out[name].message_count if name in out else 0))
+        return list(out.values())
 
     @property
     def message_count(self) -> int:
-        """Messages written so far."""
-        return sum(s.count for s in self._topics.values())
+        """Messages in the bag so far (an earlier writer's included, ``resume``)."""
+        return sum(s.count for s in self._topics.values()) + sum(t.message_count for t in self._earlier.values())
 
     @property
     def files(self) -> list[Path]:
@@ -230,21 +280,22 @@ class BagWriter:
         files = [f for f in self._files if f.count] or self._files[:1]
         start = min((f.start for f in self._files if f.count), default=0)
         end = max((f.end for f in self._files if f.count), default=0)
+        topics = self.topics
         return {"rosbag2_bagfile_information": {
             "version": METADATA_VERSION,
             "storage_identifier": "mcap",
             "duration": {"nanoseconds": max(0, end - start)},
             "starting_time": {"nanoseconds_since_epoch": start},
-            "message_count": self.message_count,
+            "message_count": sum(t.message_count for t in topics),
             "topics_with_message_count": [{
                 "topic_metadata": {
-                    "name": s.topic.name, "type": s.topic.type,
-                    "serialization_format": s.topic.serialization_format,
-                    "offered_qos_profiles": list(s.topic.offered_qos_profiles),
-                    "type_description_hash": s.topic.type_hash,
+                    "name": t.name, "type": t.type,
+                    "serialization_format": t.serialization_format,
+                    "offered_qos_profiles": list(t.offered_qos_profiles),
+                    "type_description_hash": t.type_hash,
                 },
-                "message_count": s.count,
-            } for s in self._topics.values()],
+                "message_count": t.message_count,
+            } for t in topics],
             "compression_format": "",
             "compression_mode": "",  # chunk compression lives inside MCAP, as rosbag2's Zstd option
             "relative_file_paths": [f.path for f in self._files],

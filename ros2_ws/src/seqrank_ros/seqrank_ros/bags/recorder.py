@@ -37,6 +37,10 @@ class RecorderConfig:
 
     output: str = ""
     """Bag directory to create; empty: ``bags/rosbag2_<date>-<time>``."""
+    resume: bool = False
+    """Continue a bag directory that already holds this bag's files (a killed recorder's) in a
+    new file, as after a split, instead of refusing it. ``seqrank up`` sets it (defaults.yaml),
+    so a recorder the launcher respawns records on in the run's bag."""
     topics: str = ""
     """Comma-separated topic names to record; empty: all topics (subject to regex/exclude)."""
     regex: str = ""
@@ -98,7 +102,10 @@ class RecorderNode(Node):
         super().__init__("recorder")
         self.config = declare_config(self, RecorderConfig)
         out = Path(self.config.output) if self.config.output else default_bag_dir()
-        self.bag = BagWriter(out, self.config.writer_config())
+        self.bag = BagWriter(out, self.config.writer_config(), resume=self.config.resume)
+        if self.bag.earlier_files:
+            self.get_logger().info(f"continuing the bag {out}: {self.bag.earlier_files} earlier file(s), "
+                                   f"{self.bag.message_count} messages; now writing {self.bag.files[-1].name}")
         self._lock = threading.Lock()
         self._closed = False
         self._subs: dict[str, object] = {}
