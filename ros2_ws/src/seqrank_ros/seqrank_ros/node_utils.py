@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import sys
 import traceback
 from typing import Callable
@@ -158,9 +159,13 @@ def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | No
     ``node.progress()`` stops moving; only then is it closed. rclpy's own signal handler would
     shut the context down at once and lose them: a reliable subscriber that lags its publishers
     holds up to its queue depth of acknowledged samples. A second signal stops the drain.
+
+    In a node process (``factory`` defined by the program's main module: ``python -m
+    seqrank_ros.nodes.policy_node``, as the launcher runs every node) a clean stop ends the
+    process at once (:func:`end_node_process`), skipping the interpreter's own finalization.
     """
     if drain_s > 0:
-        return _run_draining(factory, threads, args, drain_s)
+        return end_node_process(factory, _run_draining(factory, threads, args, drain_s))
     rclpy.init(args=args if args is not None else sys.argv)
     node = None
     try:
@@ -175,7 +180,29 @@ def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | No
             raise
     finally:
         _finish(node)
-    return 0
+    return end_node_process(factory, 0)
+
+
+def end_node_process(factory: Callable[[], Node], code: int) -> int:
+    """``code``, or, when ``factory`` was defined by the program's main module (this process
+    exists to run that node), the end of the process with ``code`` at once (``os._exit``, after
+    flushing stdout and stderr).
+
+    Reached only after a clean stop: the node is closed (its files written) and rclpy is shut
+    down, so nothing is lost by skipping the interpreter's finalization, and that finalization
+    (garbage-collecting torch, MuJoCo and rclpy, tearing down their modules) is slow: measured
+    under `seqrank up` on a busy 2-core machine, 3.6 to over 6 s per process after rclpy had shut
+    down, all six nodes finalizing at once. The policy node overran the launcher's 8 s grace on
+    Ctrl-C and was SIGKILLed in four runs of four (the preference node in three: it also waited
+    for a reward-model training, see ``PreferenceService.close``); now all six end within 2 s."""
+    if getattr(factory, "__module__", None) != "__main__":
+        return code
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed or gone: nothing more to write there
+            pass
+    os._exit(code)
 
 
 def _finish(node: Node | None) -> None:
