@@ -93,6 +93,8 @@ class PreferenceService:
         stored = self.store.reward_model() if self.store is not None else None
         self._trained_sessions = stored[2] if stored else 0  # sessions a finished or running training covers
         self._training: threading.Thread | None = None
+        self._closing = False  # close() was called: the transport is going away
+        self._closed = False  # close() is done: nothing more is trained or stored
         self._announced_query = 0
         self.bad_transitions = 0
         #: Answers the current reward model was trained on (what /reward_model carries).
@@ -111,12 +113,22 @@ class PreferenceService:
                              self.collector.status())
             self._maybe_train()
 
-    def close(self, timeout: float = 5.0) -> None:
-        """Wait briefly for a running training, then close the store (idempotent)."""
+    def close(self, timeout: float = 1.0) -> None:
+        """Wait briefly for a running training, then close the store (idempotent).
+
+        A training that ends within ``timeout`` is stored but not announced (the transport is
+        going away; the next start announces it); one still running then is left to end on its
+        own (a daemon thread): its model is neither stored nor announced. No other training
+        starts. Nothing durable is lost: every answer is stored, and the next start trains the
+        session again, as after a crash. A long wait here made a node on Ctrl-C overrun the
+        launcher's grace and get SIGKILLed instead (a first training importing torch's
+        optimizer machinery on a busy machine)."""
+        self._closing = True  # a training finishing meanwhile is stored, not announced
         thread = self._training
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout)
         with self.lock:
+            self._closed = True
             if self.store is not None:
                 self.store.close()
 
@@ -202,7 +214,7 @@ class PreferenceService:
         """After a session ends, train on every pair so far (lock held)."""
         c = self.collector
         session = c.status().session_index
-        if (not self._train_sessions or session <= self._trained_sessions or c.pair_count == 0
+        if (self._closing or not self._train_sessions or session <= self._trained_sessions or c.pair_count == 0
                 or (self._training is not None and self._training.is_alive()
                     and self._training is not threading.current_thread())):
             return
@@ -223,6 +235,8 @@ class PreferenceService:
                 self._notify("on_error", f"reward-model training failed: {exc!r}")
             return
         with self.lock:
+            if self._closed:  # finished after close(): the next start trains this session again
+                return
             self.collector.finish_training(job)
             self.reward_model_answers = job.feedback_count
             version = self.collector.reward_model_version
@@ -235,7 +249,8 @@ class PreferenceService:
                 # model (or a restart's retraining) is stored and announced instead.
                 self._notify("on_error", f"{exc}; reward model v{version} not published")
             else:
-                self._notify("on_model", version, self.collector.reward_model, self.collector.status())
+                if not self._closing:  # the next start announces the stored model
+                    self._notify("on_model", version, self.collector.reward_model, self.collector.status())
             self._maybe_train()  # sessions that ended meanwhile
 
     # ------------------------------------------------------------------------------- listener
@@ -249,6 +264,14 @@ class PreferenceService:
             self._notify("on_query", query)
 
     def _notify(self, event: str, *args) -> None:
+        """Tell the listener; a listener that fails is reported (``on_error``), never raised:
+        what it announces is stored already, and the training thread must go on (a node
+        shutting down fails to publish a model that finished training meanwhile)."""
         hook = getattr(self.listener, event, None) if self.listener is not None else None
-        if hook is not None:
+        if hook is None:
+            return
+        try:
             hook(*args)
+        except Exception as exc:  # noqa: BLE001 - see above
+            if event != "on_error":
+                self._notify("on_error", f"announcing {event[3:]} failed: {exc!r}")
