@@ -38,6 +38,12 @@ drawn from the closure) or ``fair`` (early stop on the teacher's direct answers,
 many implied pairs neither stops sooner nor scores its held-out accuracy on pairs that share
 segments with its training pairs).
 
+``--variants`` names reward-model and collector settings compared on the same protocol
+(``VARIANTS``): ``base`` (the shipped: one model, uniform challengers, a fresh Adam and a refitted
+normalisation per training), ``ens3`` (an ensemble of 3), ``ens3_disagree`` (3 members and the
+challenger chosen by their disagreement, ``challenger_selection='disagreement'``), ``keepopt``
+(``keep_optimizer``: one Adam over the run) and ``norm_first`` (``normalization='first_train'``).
+
 Part B (``features``): 800 pairwise answers over random windows, the reward model on (s, a)
 as in the system, against the same model given (s, a, s' - s): how much of the gap is the model
 having to predict the push's outcome.
@@ -71,6 +77,15 @@ from seqrank_core.training import reward_accuracy  # noqa: E402
 H = 10
 METHODS = ("pairwise", "sequential", "root", "insertion")
 PROTOCOLS = {"default": {}, "fair": {"stop_on": "answers", "holdout_by": "session"}}
+#: name -> (CollectorConfig fields, RewardModelConfig fields)
+VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    "base": ({}, {}),
+    "ens3": ({}, {"ensemble_size": 3}),
+    "ens3_disagree": ({"challenger_selection": "disagreement"}, {"ensemble_size": 3}),
+    "keepopt": ({}, {"keep_optimizer": True}),
+    "norm_first": ({}, {"normalization": "first_train"}),
+    "ens3_keep_norm": ({}, {"ensemble_size": 3, "keep_optimizer": True, "normalization": "first_train"}),
+}
 N_EVAL_PAIRS = 2000
 
 
@@ -186,11 +201,14 @@ def feed(collector: PreferenceCollector, data: dict[str, np.ndarray], episode: n
 def run_method(data: dict[str, np.ndarray], episode: np.ndarray, method: str, teacher_name: str, seed: int,
                answers: int, per_session: int, inputs: str = "potential", protocol: str = "default",
                checkpoints: tuple[int, ...] = (200, 400, 800), ev: dict[str, np.ndarray] | None = None,
-               extra: dict[str, Any] | None = None) -> list[dict[str, Any]]:
-    """One collector over the data; a result row at every checkpoint (answers) reached."""
+               extra: dict[str, Any] | None = None, variant: str = "base") -> list[dict[str, Any]]:
+    """One collector over the data; a result row at every checkpoint (answers) reached.
+    ``extra``: more CollectorConfig fields; ``variant``: a name of ``VARIANTS``."""
+    collector_extra, reward_extra = VARIANTS[variant]
     config = CollectorConfig(method=method, answers_per_update=per_session, reward_seed=seed,
                              segment=SegmentConfig(length=H, capacity_steps=len(data["actions"]), pad_terminal=True),
-                             reward=RewardModelConfig(inputs=inputs), **PROTOCOLS[protocol], **(extra or {}))
+                             reward=RewardModelConfig(inputs=inputs, **reward_extra), **PROTOCOLS[protocol],
+                             **{**collector_extra, **(extra or {})})
     collector = PreferenceCollector(data["observations"].shape[1], 8, config, rng=np.random.default_rng(seed))
     feed(collector, data, episode)
     teacher = make_teacher(teacher_name)
@@ -217,7 +235,7 @@ def run_method(data: dict[str, np.ndarray], episode: np.ndarray, method: str, te
         acc, ordinary = window_accuracy(collector, ev)
         r_hat = collector.reward_fn(data["observations"], data["actions"].astype(np.int64), data["next_observations"])
         rows.append({"method": method, "teacher": teacher_name, "inputs": inputs, "protocol": protocol,
-                     "seed": seed, "answers": status.feedback_count, "pairs": status.pair_count,
+                     "variant": variant, "seed": seed, "answers": status.feedback_count, "pairs": status.pair_count,
                      "pairs_per_answer": status.pair_count / max(status.feedback_count, 1),
                      "wrong_pair_fraction": wrong / max(len(pairs), 1), "conflicts": status.conflict_count,
                      "heldout_accuracy": status.heldout_accuracy, "reward_accuracy": acc,
@@ -258,10 +276,10 @@ def run_features(data: dict[str, np.ndarray], episode: np.ndarray, features: str
 
 def _job(payload: tuple) -> list[dict[str, Any]]:
     data, episode, combo, seed, args = payload
-    protocol, inputs, teacher, method = combo
+    protocol, inputs, variant, teacher, method = combo
     torch.set_num_threads(1)
     return run_method(data, episode, method, teacher, seed, args.answers, args.per_session, inputs, protocol,
-                      tuple(args.checkpoints))
+                      tuple(args.checkpoints), variant=variant)
 
 
 def _run_jobs(data: dict[str, np.ndarray], episode: np.ndarray, jobs: list, args: argparse.Namespace) -> list:
@@ -296,6 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--parts", nargs="+", default=["methods", "features"], choices=["methods", "features"])
     parser.add_argument("--inputs", nargs="+", default=["potential"], choices=["state_action", "potential"],
                         help="reward-model input forms of part A (RewardModelConfig.inputs)")
+    parser.add_argument("--variants", nargs="+", default=["base"], choices=list(VARIANTS),
+                        help="reward-model / collector settings of part A (VARIANTS in this file)")
     parser.add_argument("--parallel", type=int, default=1, help="runs at once (worker processes)")
     parser.add_argument("--results", type=Path, default=ROOT / "tests" / "benchmarks" / "results")
     parser.add_argument("--tag", default="", help="suffix of the JSON file name")
@@ -313,20 +333,20 @@ def main(argv: list[str] | None = None) -> int:
     if "methods" in args.parts:
         print(f"\nA. answers in sessions of {args.per_session}, over the same transitions; mean ± std over "
               f"seeds {args.seeds}")
-        print(f"{'protocol':<8} {'inputs':<10} {'teacher':<8} {'method':<10} {'answers':>7} {'pairs/ans':>9} "
+        print(f"{'protocol':<8} {'inputs':<10} {'variant':<15} {'teacher':<8} {'method':<10} {'answers':>7} {'pairs/ans':>9} "
               f"{'wrong pairs':>13} {'bits/ans':>8} {'defenders/10':>12} {'reward acc.':>13} {'ordinary acc.':>13}")
-        combos = list(itertools.product(args.protocols, args.inputs, args.teachers, args.methods))
+        combos = list(itertools.product(args.protocols, args.inputs, args.variants, args.teachers, args.methods))
         jobs = [(c, s) for c in combos for s in args.seeds]
         results = _run_jobs(data, episode, jobs, args)
         for combo in combos:
             rows = [r for (c, _), rs in zip(jobs, results) if c == combo for r in rs]
             out["methods"].extend(rows)
-            protocol, inputs, teacher, method = combo
+            protocol, inputs, variant, teacher, method = combo
             for n in args.checkpoints:
                 at = [r for r in rows if r["answers"] == n]
                 if not at:
                     continue
-                print(f"{protocol:<8} {inputs:<10} {teacher:<8} {method:<10} {n:>7} "
+                print(f"{protocol:<8} {inputs:<10} {variant:<15} {teacher:<8} {method:<10} {n:>7} "
                       f"{np.mean([r['pairs_per_answer'] for r in at]):>9.2f} "
                       f"{_mean_std(at, 'wrong_pair_fraction'):>13} {np.mean([r['bits_per_answer'] for r in at]):>8.2f} "
                       f"{np.mean([r['distinct_defenders_per_10'] for r in at]):>12.1f} "
