@@ -54,9 +54,15 @@ class MotionNodeConfig:
     state_timeout: float = 5.0
     """How long to wait for /joint_states and for a /block_pose stamped after the goal came, and
     at the end for one stamped after the arm arrived (s, wall clock)."""
+    result_timeout: float = 30.0
+    """How long (s) the action server keeps a finished goal for its client to fetch the result.
+    Every kept goal is listed in each /motion/push/_action/status message, so rclpy's default of
+    900 s made that message grow to thousands of entries at a few pushes a second (the status
+    topic was most of a 30-minute soak's bag, and the recorder's memory grew with it)."""
 
     def __post_init__(self) -> None:
-        for name in ("default_distance", "max_distance", "goal_tolerance", "timeout_margin", "state_timeout"):
+        for name in ("default_distance", "max_distance", "goal_tolerance", "timeout_margin", "state_timeout",
+                     "result_timeout"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be > 0, got {value}")
@@ -89,7 +95,7 @@ class MotionNode(Node):
         self._traj_pub = self.create_publisher(JointTrajectory, names.JTC_TOPIC, 10)
         self._server = ActionServer(self, Push, names.PUSH_ACTION, execute_callback=self._execute,
                                     goal_callback=self._on_goal, cancel_callback=lambda _g: CancelResponse.ACCEPT,
-                                    callback_group=group)
+                                    callback_group=group, result_timeout=max(1, round(self.config.result_timeout)))
         Diagnostics(self, self._diagnostics)
 
     # -- inputs -------------------------------------------------------------------------------------
@@ -207,9 +213,16 @@ class MotionNode(Node):
         # A clock that stops (the sim died, /clock lost) must not hang the action forever.
         clock_moved_at = time.monotonic()
         phases = list(traj.phases)
-        arrived = False
+        arrived = jumped = False
         while True:
             now = clock.now().nanoseconds * 1e-9
+            if now < last:
+                # The clock went back: the arm's driver restarted (a respawned sim starts its
+                # clock at 0) and knows nothing of this trajectory. Waiting for the old deadline
+                # would hold the action, and refuse every goal, until the new clock caught up
+                # with it (140 s once, after a sim kill under `seqrank up`).
+                jumped = True
+                break
             if self._speed_scaling <= 0.0:  # paused on the pendant: the deadline waits too
                 paused_for += max(0.0, now - last)
             if now != last:
@@ -247,12 +260,13 @@ class MotionNode(Node):
         result.block_displacement.x = after.pose.position.x - block.pose.position.x
         result.block_displacement.y = after.pose.position.y - block.pose.position.y
         result.block_displacement.z = after.pose.position.z - block.pose.position.z
-        result.duration = clock.now().nanoseconds * 1e-9 - start
+        result.duration = max(0.0, clock.now().nanoseconds * 1e-9 - start)
         if not arrived:
             handle.abort()
             with self._lock:
                 err = float(np.max(np.abs(self._q - traj.q[-1])))
-            why = "the node clock stopped" if stalled else "timeout"
+            why = ("the node clock jumped back (the arm's driver restarted?)" if jumped
+                   else "the node clock stopped" if stalled else "timeout")
             result.message = f"{why}: joints {err:.3f} rad from the goal after {result.duration:.1f} s"
             return result
         handle.succeed()

@@ -50,6 +50,11 @@ from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_pose, load_reward_model
 
 
+#: Seconds a clock must go back for the policy to take it as the arm's driver restarting, not as
+#: two messages taken out of order.
+CLOCK_BACK_S = 1.0
+
+
 @dataclass(frozen=True)
 class PolicyNodeConfig:
     """Parameters of the policy node beyond the learner's (``LearnerConfig``: mode,
@@ -112,6 +117,7 @@ class PolicyNode(Node):
         self._state_lock = threading.Lock()  # agent, replay and counters vs. a checkpoint write
         self._lock = threading.Lock()
         self._poses: dict[str, PoseStamped] = {}
+        self._clock_went_back = False  # a pose stamped well before the one it replaced (_on_pose)
         self._q = np.zeros(6)
         self._model_msg: RewardModel | None = None  # the newest; loaded by the loop thread between pushes
         self._recent_success: list[bool] = []
@@ -142,6 +148,12 @@ class PolicyNode(Node):
             self.get_logger().warning(f"pose dropped: {exc}", throttle_duration_sec=5.0)
             return
         with self._lock:
+            old = self._poses.get(key)
+            if old is not None and time_to_sec(msg.header.stamp) < time_to_sec(old.header.stamp) - CLOCK_BACK_S:
+                # Stamped well before the pose it follows: its publisher's clock went back (a
+                # respawned sim starts at 0). Every pose held is of the old clock.
+                self._poses.clear()
+                self._clock_went_back = True
             self._poses[key] = msg
 
     def _on_joints(self, msg: JointState) -> None:
@@ -176,11 +188,19 @@ class PolicyNode(Node):
         return future.result()
 
     def _fresh_poses(self, after: float, timeout: float = 10.0) -> dict[str, PoseStamped] | None:
-        """Poses stamped after node time ``after`` (so the observation follows the push)."""
+        """Poses stamped after node time ``after`` (so the observation follows the push).
+
+        Raises RuntimeError when the clock went back meanwhile (the node's, or the poses'):
+        the arm's driver restarted (a respawned sim starts its clock at 0 and its scene
+        afresh), so no pose of the new clock is "after" and none of the old one is fresh, and
+        the episode cannot go on; the next one resets the scene."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not self._stop.is_set():
             with self._lock:
                 poses = dict(self._poses)
+                went_back, self._clock_went_back = self._clock_went_back, False
+            if went_back or self._now() < after - CLOCK_BACK_S:
+                raise RuntimeError("the clock went back (the sim restarted?): episode abandoned")
             if all(k in poses and time_to_sec(poses[k].header.stamp) >= after for k in ("block", "target", "tool")):
                 return poses
             time.sleep(0.005)
@@ -255,6 +275,8 @@ class PolicyNode(Node):
     def _episode(self) -> None:
         if not self._start_episode():
             return
+        with self._lock:  # a restart of the sim before this reset is no reason to abandon it
+            self._clock_went_back = False
         try:
             write_episode_mark(self._episode_mark, self.episode)
         except OSError as exc:
