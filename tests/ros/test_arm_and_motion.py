@@ -7,6 +7,7 @@ JointTrajectory publisher and an action client in the test process drive them.
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 
 import numpy as np
@@ -22,7 +23,8 @@ NAMES = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_jo
 @pytest.fixture(scope="module")
 def suite(ros_env, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("arm")
-    params = {"sim": {"ros__parameters": {"real_time_factor": 1.0}}}
+    params = {"sim": {"ros__parameters": {"real_time_factor": 1.0}},
+              "motion": {"ros__parameters": {"result_timeout": 2.0}}}
     with running_nodes(["sim", "motion"], tmp, params) as launcher:
         probe = Probe("arm_test_probe")
         from sensor_msgs.msg import JointState
@@ -243,6 +245,32 @@ def test_push_action_moves_the_block_along_the_heading(suite) -> None:
     assert result.block_displacement.y == pytest.approx(moved[1], abs=0.01)
     for phase in ("planning", "approach", "descend", "push", "retreat"):
         assert phase in phases, phases
+
+
+def test_finished_goals_leave_the_action_status_after_result_timeout(suite) -> None:
+    """The server forgets a finished goal after ``result_timeout`` (2 s here): every kept goal
+    is in each status message, and rclpy's default of 900 s let that message grow to thousands
+    of goals over a long run. rclpy drops expired goals without publishing, so the next goal's
+    status shows it; a later push is tried while a loaded machine has not expired it yet."""
+    probe, _, _, _ = suite
+    from action_msgs.msg import GoalStatusArray
+
+    listed: list[list[bytes]] = []
+    probe.node.create_subscription(GoalStatusArray, "/motion/push/_action/status",
+                                   lambda m: listed.append([bytes(s.goal_info.goal_id.uuid) for s in m.status_list]), 10)
+    result, _ = _push(probe, heading=6)
+    assert result is not None, "the push was rejected"
+    probe.wait_for(lambda: any(listed), 30, "a status listing the goal")
+    first = listed[-1][-1]
+    for attempt in range(4):
+        time.sleep(3.0)  # past the 2 s result_timeout: the property under test is a duration
+        listed.clear()
+        result, _ = _push(probe, heading=2 if attempt % 2 == 0 else 6)
+        assert result is not None, "the push was rejected"
+        probe.wait_for(lambda: any(listed), 30, "a status listing the new goal")
+        if first not in listed[-1]:
+            return
+    raise AssertionError(f"the first goal is still listed after 4 more pushes: {len(listed[-1])} goals kept")
 
 
 def test_bad_push_goals_are_rejected(suite) -> None:
