@@ -443,7 +443,7 @@ class _Driver:
     def publish_good(self) -> None:
         from std_msgs.msg import Float64
 
-        self.joints.publish(_joint_state(self.q))
+        self.joints.publish(_joint_state(self.q, stamp=self.clock.now().to_msg()))
         # Stamped now, as a perception node stamps its poses: the motion node plans a push only
         # from a block pose taken after the goal came.
         self.block.publish(_pose(*BLOCK_XY, 0.02, stamp=self.clock.now().to_msg()))
@@ -578,7 +578,7 @@ class TestMotion:
         g, driver, client = motion_group, motion_group.extra["driver"], motion_group.extra["client"]
         moved = (BLOCK_XY[0] + 0.03, BLOCK_XY[1] - 0.02)
         old = Time(sec=max(1, int(time.time()) - 60))
-        driver.joints.publish(_joint_state(driver.q))
+        driver.joints.publish(_joint_state(driver.q, stamp=driver.clock.now().to_msg()))
         driver.block.publish(_pose(*moved, 0.02, stamp=old))  # where the block was a minute ago
         g.probe.wait_for(lambda: g.diag.get("/motion").get("_message") == "ready", 30, "the motion node")
         time.sleep(0.3)  # the stale pose is the motion node's latest
@@ -597,6 +597,42 @@ class TestMotion:
         assert result.status == GoalStatus.STATUS_SUCCEEDED, result.result.message
         before = result.result.block_pose_before.position
         assert (before.x, before.y) == BLOCK_XY, "planned from the stale pose"
+        g.assert_up("motion")
+
+    def test_a_push_plans_from_joints_taken_after_the_goal(self, motion_group) -> None:
+        """Joints held from before the goal (the arm before a reset put it home at once) are not
+        planned from: the push waits for joints stamped after the goal came and starts there.
+        Before, a trajectory starting up to 0.4 rad from the arm went out and the controller
+        refused it (73 of 5,334 pushes in a 30-minute soak of seqrank up)."""
+        from action_msgs.msg import GoalStatus
+        from builtin_interfaces.msg import Time
+
+        from seqrank_interfaces.action import Push
+
+        g, driver, client = motion_group, motion_group.extra["driver"], motion_group.extra["client"]
+        old = Time(sec=max(1, int(time.time()) - 60))
+        elsewhere = np.array(HOME_Q) + np.array([0.3, -0.2, 0.2, 0.3, 0.0, 0.0])
+        driver.joints.publish(_joint_state(elsewhere, stamp=old))  # where the arm was before a reset
+        driver.block.publish(_pose(*BLOCK_XY, 0.02, stamp=driver.clock.now().to_msg()))
+        g.probe.wait_for(lambda: g.diag.get("/motion").get("_message") == "ready", 30, "the motion node")
+        time.sleep(0.3)  # the stale joints are the motion node's latest
+        driver.trajectories.clear()
+        driver.q = np.array(HOME_Q)
+        future = client.send_goal_async(Push.Goal(heading_bin=2, distance=0.05))
+        handle = wait_future(future, 30, "the goal")
+        assert handle.accepted
+        result_future = handle.get_result_async()
+        driver.block.publish(_pose(*BLOCK_XY, 0.02, stamp=driver.clock.now().to_msg()))  # a fresh pose, old joints
+        time.sleep(0.5)
+        assert not result_future.done() and not driver.trajectories, "planned from joints before the goal"
+        driver.streaming = True  # now joints (home) and poses stamped after the goal come
+        try:
+            result = wait_future(result_future, 60, "the push result")
+        finally:
+            driver.streaming = False
+        assert result.status == GoalStatus.STATUS_SUCCEEDED, result.result.message
+        first = np.array(driver.trajectories[0].points[0].positions)
+        assert np.max(np.abs(first - np.array(HOME_Q))) < 1e-3, f"the trajectory starts at {first}, not at the arm (home)"
         g.assert_up("motion")
 
     def test_a_good_push_still_starts_from_the_good_state(self, motion_group) -> None:

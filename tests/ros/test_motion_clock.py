@@ -45,7 +45,9 @@ def test_a_clock_that_goes_back_ends_the_push_in_flight(ros_env, tmp_path) -> No
             sim_time[0] += 0.01
             stamp = sec_to_time(sim_time[0])
             clock_pub.publish(Clock(clock=stamp))
-            joints_pub.publish(JointState(name=list(JOINT_NAMES), position=list(HOME_Q)))
+            joints = JointState(name=list(JOINT_NAMES), position=list(HOME_Q))
+            joints.header.stamp = stamp  # a driver stamps its joint states (the motion node plans from fresh ones)
+            joints_pub.publish(joints)
             block = PoseStamped()
             block.header.stamp, block.header.frame_id = stamp, "base"
             block.pose.position.x, block.pose.position.y, block.pose.position.z = (*WORKSPACE_CENTER, 0.025)

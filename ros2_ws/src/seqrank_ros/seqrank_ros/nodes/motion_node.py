@@ -83,6 +83,7 @@ class MotionNode(Node):
         self.planner = PushPlanner(self.motion)
         self._lock = threading.Lock()
         self._q: np.ndarray | None = None
+        self._q_stamp = -math.inf  # node-clock stamp of the joints in _q
         self._block: PoseStamped | None = None
         self._speed_scaling = 100.0
         self._busy = False
@@ -108,6 +109,7 @@ class MotionNode(Node):
         if q is not None:  # None: another device's joints on the topic
             with self._lock:
                 self._q = q
+                self._q_stamp = time_to_sec(msg.header.stamp)
 
     def _on_block(self, msg: PoseStamped) -> None:
         try:
@@ -144,13 +146,16 @@ class MotionNode(Node):
         return GoalResponse.ACCEPT
 
     def _state(self, after: float) -> tuple[np.ndarray, PoseStamped] | None:
-        """Joints and a /block_pose stamped at or after node time ``after``: a push is planned
-        from a view of the block taken once the goal came, never from one before a reset or
-        before the operator placed the block (the policy's observations follow the same rule)."""
+        """Joints and a /block_pose both stamped at or after node time ``after``: a push is
+        planned from a view of the block taken once the goal came, never from one before a reset
+        or before the operator placed the block (the policy's observations follow the same rule),
+        and from the arm where it is now. Joints from before a reset (which puts the arm home at
+        once) made the trajectory start up to 0.4 rad away from the arm, and the controller
+        refused it: 73 of 5,334 pushes in a 30-minute soak."""
         deadline = time.monotonic() + self.config.state_timeout
         while time.monotonic() < deadline:
             with self._lock:
-                if (self._q is not None and self._block is not None
+                if (self._q is not None and self._block is not None and self._q_stamp >= after
                         and time_to_sec(self._block.header.stamp) >= after):
                     return self._q.copy(), self._block
             time.sleep(0.005)
@@ -175,10 +180,16 @@ class MotionNode(Node):
         if state is None:
             handle.abort()
             with self._lock:
-                have_block = self._block is not None
-            result.message = (f"no /block_pose stamped after the goal within {self.config.state_timeout:.0f} s "
-                              "(is perception running, and stamping its poses?)" if have_block and self._q is not None
-                              else "no /joint_states or /block_pose received; is the arm driver running?")
+                have_block, have_q = self._block is not None, self._q is not None
+                block_fresh = have_block and time_to_sec(self._block.header.stamp) >= asked_at
+            if not (have_block and have_q):
+                result.message = "no /joint_states or /block_pose received; is the arm driver running?"
+            elif not block_fresh:
+                result.message = (f"no /block_pose stamped after the goal within {self.config.state_timeout:.0f} s "
+                                  "(is perception running, and stamping its poses?)")
+            else:
+                result.message = (f"no /joint_states stamped after the goal within {self.config.state_timeout:.0f} s "
+                                  "(is the driver publishing, with stamps on the node's clock?)")
             return result
         q0, block = state
         result.block_pose_before = block.pose
