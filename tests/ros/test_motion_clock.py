@@ -37,6 +37,11 @@ def test_a_clock_that_goes_back_ends_the_push_in_flight(ros_env, tmp_path) -> No
     block_pub = node.create_publisher(PoseStamped, names.BLOCK_POSE, 10)
     trajectories: list[JointTrajectory] = []
     node.create_subscription(JointTrajectory, names.JTC_TOPIC, trajectories.append, 10)
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    motion_diag: list[str] = []
+    node.create_subscription(DiagnosticArray, "/diagnostics",
+                             lambda m: motion_diag.extend(s.message for s in m.status if s.name == "/motion"), 10)
     sim_time = [1000.0]  # the old driver's clock, well past the push's planned duration
     stop = threading.Event()
 
@@ -63,6 +68,11 @@ def test_a_clock_that_goes_back_ends_the_push_in_flight(ros_env, tmp_path) -> No
     client = ActionClient(node, Push, names.PUSH_ACTION)
     try:
         assert client.wait_for_server(timeout_sec=120), (tmp_path / "motion.log").read_text()
+        # Also the other way: once the motion node's /diagnostics reach this node, the motion node
+        # has matched this participant's endpoints, the goal service's response reader among them.
+        # Under two test suites at once, a goal sent on wait_for_server alone once got no response
+        # (the server answered before it knew the client's reader; DDS dropped the reply).
+        probe.wait_for(lambda: "ready" in motion_diag, 120, "the motion node's diagnostics (ready)")
         handle_future = client.send_goal_async(Push.Goal(heading_bin=0, distance=0.05))
         probe.wait_for(handle_future.done, 60, "the push goal to be answered")
         handle = handle_future.result()
