@@ -146,14 +146,19 @@ class CollectorConfig:
         if self.challenger_selection not in CHALLENGER_SELECTIONS:
             raise ValueError(f"challenger_selection must be one of {CHALLENGER_SELECTIONS}, "
                              f"got {self.challenger_selection!r}")
+        if self.disagreement_candidates < 1:
+            raise ValueError(f"disagreement_candidates must be >= 1, got {self.disagreement_candidates}")
+
+    def check_reward_model(self) -> None:
+        """The checks that need ``reward`` as it will be used. Not in ``__post_init__``: a node
+        declares the collector's own fields first, with the default ``reward``, and sets the
+        declared ``reward.*`` after (``PreferenceCollector`` and ``TrainConfig`` call this)."""
         if self.challenger_selection == "disagreement" and self.reward.ensemble_size < 2:
             raise ValueError(f"challenger_selection='disagreement' needs an ensemble to disagree: "
                              f"reward.ensemble_size must be >= 2, got {self.reward.ensemble_size}")
-        if self.disagreement_candidates < 1:
-            raise ValueError(f"disagreement_candidates must be >= 1, got {self.disagreement_candidates}")
         if self.reinit_reward_model and self.reward.keep_optimizer:
             warnings.warn("reward.keep_optimizer with reinit_reward_model: each re-initialised model "
-                          "starts with a fresh optimiser, so nothing is kept", stacklevel=2)
+                          "starts with a fresh optimiser, so nothing is kept", stacklevel=3)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CollectorConfig:
@@ -271,6 +276,7 @@ class PreferenceCollector:
         rng: np.random.Generator | None = None,
     ) -> None:
         self.config = config or CollectorConfig()
+        self.config.check_reward_model()
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.obs_dim, self.n_actions = obs_dim, n_actions
         self.replay = SegmentReplay(obs_dim, n_actions, self.config.segment)

@@ -194,7 +194,7 @@ class TrainConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         self.teacher_config()  # validates the overrides (TeacherConfig raises ValueError)
-        self.collector_config()  # validates segment and collector fields
+        self.collector_config().check_reward_model()  # validates segment, collector and reward fields
         self.learner_config()  # validates the learner's fields (pessimism_beta)
         if self.reward == "learned" and self.feedback_budget % self.answers_per_session:
             warnings.warn(

@@ -298,8 +298,11 @@ def _return_std(c: PreferenceCollector, segments) -> np.ndarray:
 
 
 def test_disagreement_needs_an_ensemble_and_valid_counts() -> None:
+    lone = CollectorConfig(challenger_selection="disagreement")  # a node sets reward.* after the rest
     with pytest.raises(ValueError, match="ensemble_size must be >= 2, got 1"):
-        CollectorConfig(challenger_selection="disagreement")
+        PreferenceCollector(OBS_DIM, 8, lone)
+    PreferenceCollector(OBS_DIM, 8, CollectorConfig(challenger_selection="disagreement",
+                                                    reward=RewardModelConfig(hidden=8, ensemble_size=2)))
     with pytest.raises(ValueError, match="challenger_selection must be one of"):
         CollectorConfig(challenger_selection="entropy")
     with pytest.raises(ValueError, match="disagreement_candidates"):
