@@ -601,9 +601,7 @@ class TestMotion:
 
     def test_a_push_plans_from_joints_taken_after_the_goal(self, motion_group) -> None:
         """Joints held from before the goal (the arm before a reset put it home at once) are not
-        planned from: the push waits for joints stamped after the goal came and starts there.
-        Before, a trajectory starting up to 0.4 rad from the arm went out and the controller
-        refused it (73 of 5,334 pushes in a 30-minute soak of seqrank up)."""
+        planned from: the push waits for joints stamped after the goal came and starts there."""
         from action_msgs.msg import GoalStatus
         from builtin_interfaces.msg import Time
 

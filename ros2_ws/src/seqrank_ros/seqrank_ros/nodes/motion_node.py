@@ -149,9 +149,8 @@ class MotionNode(Node):
         """Joints and a /block_pose both stamped at or after node time ``after``: a push is
         planned from a view of the block taken once the goal came, never from one before a reset
         or before the operator placed the block (the policy's observations follow the same rule),
-        and from the arm where it is now. Joints from before a reset (which puts the arm home at
-        once) made the trajectory start up to 0.4 rad away from the arm, and the controller
-        refused it: 73 of 5,334 pushes in a 30-minute soak."""
+        and from the arm where it is now, not from joints received before a reset (which puts
+        the sim's arm home at once)."""
         deadline = time.monotonic() + self.config.state_timeout
         while time.monotonic() < deadline:
             with self._lock:
