@@ -282,14 +282,48 @@ def _job(payload: tuple) -> list[dict[str, Any]]:
                       tuple(args.checkpoints), variant=variant)
 
 
-def _run_jobs(data: dict[str, np.ndarray], episode: np.ndarray, jobs: list, args: argparse.Namespace) -> list:
-    payloads = [(data, episode, combo, seed, args) for combo, seed in jobs]
-    if args.parallel <= 1:
-        return [_job(p) for p in payloads]
-    import multiprocessing
+def _job_key(combo: tuple, seed: int, args: argparse.Namespace) -> str:
+    return json.dumps([list(combo), seed, args.answers, args.per_session, sorted(args.checkpoints),
+                       str(args.replay) if args.replay.exists() else f"collect {args.collect}"])
 
-    with multiprocessing.get_context("spawn").Pool(args.parallel) as pool:
-        return pool.map(_job, payloads, chunksize=1)
+
+def _run_jobs(data: dict[str, np.ndarray], episode: np.ndarray, jobs: list, args: argparse.Namespace) -> list:
+    """Every job's rows, in job order. Each finished job is appended to ``args.cache`` (JSON
+    lines) at once, and a job found there is not run again: an interrupted grid resumes."""
+    done: dict[str, list[dict[str, Any]]] = {}
+    if args.cache and args.cache.exists():
+        for line in args.cache.read_text().splitlines():
+            if line.strip():
+                entry = json.loads(line)
+                done[entry["key"]] = entry["rows"]
+    keys = [_job_key(combo, seed, args) for combo, seed in jobs]
+    todo = [(i, (data, episode, combo, seed, args)) for i, ((combo, seed), key) in enumerate(zip(jobs, keys))
+            if key not in done]
+    print(f"{len(jobs) - len(todo)} of {len(jobs)} runs from {args.cache}, {len(todo)} to run", flush=True)
+
+    def record(i: int, rows: list[dict[str, Any]]) -> None:
+        done[keys[i]] = rows
+        if args.cache:
+            args.cache.parent.mkdir(parents=True, exist_ok=True)
+            with args.cache.open("a") as f:
+                f.write(json.dumps({"key": keys[i], "rows": rows}) + "\n")
+        print(f"  done {len(done)}/{len(jobs)}: {jobs[i][0]} seed {jobs[i][1]}", flush=True)
+
+    if args.parallel <= 1:
+        for i, payload in todo:
+            record(i, _job(payload))
+    else:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(args.parallel) as pool:
+            for i, rows in pool.imap_unordered(_indexed_job, todo, chunksize=1):
+                record(i, rows)
+    return [done[k] for k in keys]
+
+
+def _indexed_job(item: tuple) -> tuple[int, list[dict[str, Any]]]:
+    i, payload = item
+    return i, _job(payload)
 
 
 def _mean_std(rows: list[dict[str, Any]], key: str) -> str:
@@ -319,7 +353,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--parallel", type=int, default=1, help="runs at once (worker processes)")
     parser.add_argument("--results", type=Path, default=ROOT / "tests" / "benchmarks" / "results")
     parser.add_argument("--tag", default="", help="suffix of the JSON file name")
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="JSON-lines file of finished runs, appended as they end and reused "
+                             "(default: <results>/reward_learning[_TAG].runs.jsonl; 'none' disables)")
     args = parser.parse_args(argv)
+    if args.cache is None:
+        args.cache = args.results / f"reward_learning{'_' + args.tag if args.tag else ''}.runs.jsonl"
+    elif str(args.cache) == "none":
+        args.cache = None
     torch.set_num_threads(1)
     if args.replay.exists():
         data, source = load_replay(args.replay), str(args.replay)
