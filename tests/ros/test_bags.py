@@ -455,6 +455,61 @@ def test_stopped_recorder_writes_every_message_it_acknowledged(tmp_path: Path, r
     assert got == list(range(n)), f"{n - len(got)} acknowledged messages lost; output:\n{out[-2000:]}"
 
 
+def test_recorder_flushes_by_wall_time_under_a_fast_sim_clock(tmp_path: Path, ros_env) -> None:
+    """Under use_sim_time (as `seqrank up` runs it) the recorder closes a chunk once a wall
+    second, not once a sim second: with its timers on the sim clock, a sim 50x faster than real
+    time made it flush 50 times a second, and the writer keeps every chunk's index until the
+    file closes, so its memory grew by some 2 MiB a minute in the soak (bench_soak.py). Here
+    /clock runs 1000x faster than real time while a topic gets a message with every tick (at
+    most 100 a second) for 3 s."""
+    import rclpy
+    from builtin_interfaces.msg import Time as TimeMsg
+    from mcap.reader import make_reader
+    from rclpy.duration import Duration
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+
+    bag = tmp_path / "simclock"
+    rclpy.init()
+    try:
+        node = Node("bag_test_sim_clock")
+        clock = node.create_publisher(Clock, "/clock", 10)
+        pub = node.create_publisher(String, "/test_bags/sim_clock", 1000)
+        recorder = _ros_python(ros_env, "-m", "seqrank_ros.bags.recorder", "--ros-args", "-p", f"output:={bag}",
+                               "-p", "use_sim_time:=true", "-p", "topics:=/test_bags/sim_clock",
+                               "-p", "scan_period_s:=0.2", "-p", "flush_interval_s:=1.0")
+        sim_ns = [1_000_000_000]
+
+        def tick() -> None:  # 10 sim seconds every 10 ms of wall time
+            sim_ns[0] += 10_000_000_000
+            clock.publish(Clock(clock=TimeMsg(sec=sim_ns[0] // 1_000_000_000, nanosec=sim_ns[0] % 1_000_000_000)))
+            time.sleep(0.01)
+
+        deadline = time.monotonic() + 60
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            tick()
+        assert pub.get_subscription_count() == 1, "recorder did not subscribe"
+        n, start = 0, time.monotonic()
+        while time.monotonic() - start < 3.0:
+            pub.publish(String(data=f"m{n}"))
+            n += 1
+            tick()
+        wall_s = time.monotonic() - start
+        assert pub.wait_for_all_acked(Duration(seconds=60)), "the recorder never acknowledged"
+        out = _stop_then_destroy(node, [recorder])[0]
+    finally:
+        rclpy.shutdown()
+    assert recorder.returncode == 0, out[-2000:]
+    with open(bag / "simclock_0.mcap", "rb") as f:
+        stats = make_reader(f).get_summary().statistics
+    assert stats.message_count == n, out[-2000:]
+    # About one chunk a wall second (the flush timer, or a write a second after the last flush),
+    # at most two, and the last one at close; with the timers on the sim clock it was 94 chunks
+    # for 134 messages here.
+    assert stats.chunk_count <= 2 * wall_s / 1.0 + 2, f"{stats.chunk_count} chunks for {n} messages in {wall_s:.1f} s"
+
+
 def _recorder_count(node):
     """A function giving the message count of the recorder's latest /diagnostics (spin ``node``)."""
     from diagnostic_msgs.msg import DiagnosticArray

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from seqrank_ros.bags.bag_ros import message_class, message_definition, qos_from_offers, qos_to_dict
@@ -52,13 +53,14 @@ class RecorderConfig:
     chunk_size: int = 1024 * 1024
     """Uncompressed bytes per MCAP chunk (a crash loses at most one chunk)."""
     flush_interval_s: float = 1.0
-    """Close the chunk in progress at least this often, so a crash loses at most ~this long."""
+    """Close the chunk in progress at least this often (wall seconds, also under use_sim_time),
+    so a crash loses at most ~this long."""
     max_bag_size_mb: float = 0.0
     """Split into a new file after this many MB (0 = never)."""
     max_bag_duration_s: float = 0.0
     """Split into a new file after this many seconds (0 = never)."""
     scan_period_s: float = 1.0
-    """How often to look for new topics."""
+    """How often to look for new topics (wall seconds, also under use_sim_time)."""
     queue_depth: int = 10000
     """Subscription history depth: how many messages of one topic DDS holds while the recorder
     is busy (10 s of a 1 kHz topic)."""
@@ -112,9 +114,18 @@ class RecorderNode(Node):
         self._skipped: set[str] = set()
         self.received: dict[str, int] = {}
         self._scan()
-        self.create_timer(self.config.scan_period_s, self._scan)
+        # Both periods are wall time, also under use_sim_time (which `seqrank up` sets for every
+        # node): on the sim clock, a sim running 50x faster than real time made these timers
+        # fire 50 times a wall second, and each flush closes an MCAP chunk whose ChunkIndex
+        # (some 700 bytes) the writer keeps until the file is closed, for its summary: 52,000
+        # chunks and +36 MiB in a 20-minute soak; and while no /clock came (a sim not started
+        # or paused) they never fired, so no new topic was picked up. (Messages are still
+        # stamped with the node clock, i.e. sim time under use_sim_time, as
+        # `ros2 bag record --use-sim-time`.)
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.config.scan_period_s, self._scan, clock=wall)
         if self.config.flush_interval_s > 0:  # also when no message arrives to trigger it
-            self.create_timer(self.config.flush_interval_s, self._flush)
+            self.create_timer(self.config.flush_interval_s, self._flush, clock=wall)
         Diagnostics(self, self._diagnostics)
         self.get_logger().info(f"recording to {out}")
 
