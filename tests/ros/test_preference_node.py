@@ -65,3 +65,39 @@ def test_bad_submissions_are_refused_and_change_nothing(lone_preference_node) ->
                      SubmitPreference.Request(query_id=pending.query_id, label=4, source="test"))
     assert res.accepted and res.feedback_count == 2
     assert launcher.alive()["preference"]
+
+
+_FREED_PAGES_SCRIPT = r"""
+import re, threading
+from seqrank_ros.nodes.preference_node import release_freed_memory
+
+def rss_mib():
+    return int(re.search(r"VmRSS:\s+(\d+)", open("/proc/self/status").read())[1]) / 1024
+
+def training_like():  # in its own thread (its own malloc arena), as a reward-model training
+    chunks = [bytearray(60_000) for _ in range(2_000)]  # ~115 MiB below the mmap threshold
+    for chunk in chunks:
+        chunk[::4096] = b"x" * len(range(0, 60_000, 4096))  # resident
+    pin = bytearray(60_000)  # above the freed chunks: free() cannot shrink the heap's top
+    del chunks
+    return pin
+
+box = []
+t = threading.Thread(target=lambda: box.append(training_like()))
+t.start(); t.join()
+kept = rss_mib()
+assert release_freed_memory()
+print(kept - rss_mib())
+"""
+
+
+def test_release_freed_memory_gives_back_what_a_training_thread_freed() -> None:
+    """The soak's preference-node growth: glibc keeps the pages a finished training freed (here
+    ~115 MiB freed in a worker thread, pinned by one later allocation); ``release_freed_memory``
+    (malloc_trim, called after each training) hands them back to the OS."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _FREED_PAGES_SCRIPT], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert float(out.stdout.split()[-1]) > 80, out.stdout  # MiB returned to the OS

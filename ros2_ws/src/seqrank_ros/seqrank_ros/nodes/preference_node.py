@@ -12,6 +12,8 @@ resumes from that file: the same session, the same pending query, the latest rew
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import math
 from dataclasses import dataclass, replace
 
@@ -55,6 +57,30 @@ class PreferenceNodeConfig:
             raise ValueError(f"obs_dim must be in 1..1000, got {self.obs_dim}")
         if not 1 < self.n_actions <= 255:
             raise ValueError(f"n_actions must be in 2..255, got {self.n_actions}")
+
+
+_LIBC = None
+
+
+def release_freed_memory() -> bool:
+    """Give the heap pages that ``free`` kept back to the OS (glibc's ``malloc_trim(0)``, over
+    every malloc arena); False where there is no glibc. Called after each reward-model training:
+    a training's tensors (activations and gradients of batches of up to 256 segments) are freed
+    when it ends, but glibc keeps those pages in its arenas, and as the training set grows each
+    larger training left a higher peak resident, so the node grew in steps (383 -> 470 MiB in a
+    30-minute soak). It changes no value, only which free pages stay mapped. It runs in the
+    training thread with the service lock held: 3.7 ms median, 12 ms at most, measured."""
+    global _LIBC
+    if _LIBC is None:
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            _LIBC = libc if hasattr(libc, "malloc_trim") else False
+        except OSError:
+            _LIBC = False
+    if not _LIBC:
+        return False
+    _LIBC.malloc_trim(0)
+    return True
 
 
 def _f32(x: float) -> float:
@@ -192,6 +218,7 @@ class PreferenceNode(Node):
         self._model_pub.publish(msg)
         self.get_logger().info(f"reward model v{version}: {s.pair_count} pairs, train accuracy "
                                f"{s.train_accuracy:.3f}, held-out {s.heldout_accuracy:.3f}")
+        release_freed_memory()  # the finished training's freed tensors (release_freed_memory)
 
     def on_error(self, message: str) -> None:
         self.get_logger().error(message, throttle_duration_sec=5.0)
