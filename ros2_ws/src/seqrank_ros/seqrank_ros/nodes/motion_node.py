@@ -21,7 +21,7 @@ from builtin_interfaces.msg import Duration as DurationMsg
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -50,7 +50,13 @@ class MotionNodeConfig:
     settle_time: float = 0.3
     """Time to wait after the trajectory's end for the block to come to rest (s, node clock)."""
     timeout_margin: float = 3.0
-    """Extra node-clock seconds past the planned duration before the push fails as a timeout."""
+    """Extra seconds past the planned duration before the push fails as a timeout: node-clock
+    seconds past the planned end and, as well, wall seconds since the trajectory was sent. The
+    wall floor matters only under a sim faster than real time: there 3 sim seconds are some 30
+    ms of wall time, less than a loaded machine may take to deliver the arm's last joint states,
+    and 16 % of a soak's pushes (735 of 4,639, sim at 50-130x) failed as timeouts with the arm
+    arriving; the next push was then planned from joints the arm had already left. At real time
+    (a real arm) the node-clock deadline is the later one, so nothing changes there."""
     state_timeout: float = 5.0
     """How long to wait for /joint_states and for a /block_pose stamped after the goal came, and
     at the end for one stamped after the arm arrived (s, wall clock)."""
@@ -88,11 +94,18 @@ class MotionNode(Node):
         self._speed_scaling = 100.0
         self._busy = False
         self._counts = {"succeeded": 0, "failed": 0, "rejected": 0, "dropped": 0, "outside_box": 0}
-        group = ReentrantCallbackGroup()
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joints, 10, callback_group=group)
-        self.create_subscription(PoseStamped, names.BLOCK_POSE, self._on_block, 10, callback_group=group)
+        self._failures: dict[str, int] = {}  # failed pushes by kind (_failure_kind), in diagnostics
+        group = ReentrantCallbackGroup()  # the action: its execute callback waits for the arm
+        # The state topics in one mutually exclusive group: each message is taken and handled
+        # in arrival order. In the reentrant group two executor threads could take two joint
+        # states and finish them out of order, leaving _q older than the newest message; under
+        # a sim at 50-130x real time a 30 ms wall lag is seconds of arm motion, and 1 % of the
+        # soak's pushes were planned from such joints and refused by the controller.
+        state = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joints, 10, callback_group=state)
+        self.create_subscription(PoseStamped, names.BLOCK_POSE, self._on_block, 10, callback_group=state)
         self.create_subscription(Float64, names.SPEED_SCALING,
-                                 self._on_scaling, 10, callback_group=group)
+                                 self._on_scaling, 10, callback_group=state)
         self._traj_pub = self.create_publisher(JointTrajectory, names.JTC_TOPIC, 10)
         self._server = ActionServer(self, Push, names.PUSH_ACTION, execute_callback=self._execute,
                                     goal_callback=self._on_goal, cancel_callback=lambda _g: CancelResponse.ACCEPT,
@@ -167,6 +180,9 @@ class MotionNode(Node):
         finally:
             self._busy = False
         self._counts["succeeded" if result.success else "failed"] += 1
+        if not result.success:
+            kind = _failure_kind(result.message)
+            self._failures[kind] = self._failures.get(kind, 0) + 1
         return result
 
     def _push(self, handle) -> Push.Result:
@@ -215,6 +231,7 @@ class MotionNode(Node):
                                            time_from_start=_duration(t))
                       for t, q, qd in zip(traj.t, traj.q, traj.qd)]
         start = clock.now().nanoseconds * 1e-9
+        wall_deadline = time.monotonic() + self.config.timeout_margin
         self._traj_pub.publish(msg)  # header stamp 0: start now
         duration = traj.duration
         deadline = start + duration + self.config.settle_time + self.config.timeout_margin
@@ -257,7 +274,7 @@ class MotionNode(Node):
                     arrived = True
                     break
             stalled = time.monotonic() - clock_moved_at > self.config.state_timeout
-            if now > deadline + paused_for or stalled or not self.context.ok():
+            if (now > deadline + paused_for and time.monotonic() > wall_deadline) or stalled or not self.context.ok():
                 break
             time.sleep(0.005)
         # The block where it came to rest: a pose taken after the settle time, if one comes.
@@ -290,7 +307,22 @@ class MotionNode(Node):
         have = self._q is not None and self._block is not None
         level = DiagnosticStatus.OK if have else DiagnosticStatus.WARN
         return level, "ready" if have else "waiting for /joint_states and /block_pose", {
-            "busy": self._busy, "speed_scaling": self._speed_scaling, **self._counts}
+            "busy": self._busy, "speed_scaling": self._speed_scaling, **self._counts,
+            **{f"failed_{kind}": n for kind, n in sorted(self._failures.items())}}
+
+
+def _failure_kind(message: str) -> str:
+    """A failed push's kind from its result message: ``timeout``, ``unreachable``, ``refused``
+    (outside the workspace box), ``cancelled``, ``no_state`` (no fresh joints or block pose),
+    ``clock`` (the node clock stopped or jumped back) or ``other``."""
+    head = message.split(":", 1)[0].strip()
+    if head in ("timeout", "unreachable", "refused", "cancelled"):
+        return head
+    if message.startswith("no "):
+        return "no_state"
+    if message.startswith("the node clock"):
+        return "clock"
+    return "other"
 
 
 def main(args: list[str] | None = None) -> int:

@@ -29,7 +29,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.action import ActionClient
-from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -123,11 +123,15 @@ class PolicyNode(Node):
         self._recent_success: list[bool] = []
         self._operator_go = threading.Event()
         group = ReentrantCallbackGroup()
+        # Poses and joints in one mutually exclusive group, so each topic's messages are handled
+        # in arrival order: in the reentrant group an older pose could finish after a newer one
+        # and replace it (seconds of sim time under a fast sim, and then read as a clock jump).
+        state = MutuallyExclusiveCallbackGroup()
         for topic, key in ((names.BLOCK_POSE, "block"), (names.TARGET_POSE, "target"),
                            (names.TCP_POSE, "tool"), (names.BLOCK_POSE_TRUE, "block_true")):
             self.create_subscription(PoseStamped, topic, lambda m, k=key: self._on_pose(k, m), 10,
-                                     callback_group=group)
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joints, 10, callback_group=group)
+                                     callback_group=state)
+        self.create_subscription(JointState, names.JOINT_STATES, self._on_joints, 10, callback_group=state)
         self.create_subscription(RewardModel, names.REWARD_MODEL, self._on_reward_model, LATCHED,
                                  callback_group=group)
         self._transition_pub = self.create_publisher(Transition, names.TRANSITION, 100)
