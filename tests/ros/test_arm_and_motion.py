@@ -243,8 +243,11 @@ def test_push_action_moves_the_block_along_the_heading(suite) -> None:
     # The cube's yaw is random, so it may slide sideways a little; it must go along +y.
     assert 0.03 <= moved[1] <= 0.07 and abs(moved[0]) < 0.03, moved
     assert result.block_displacement.y == pytest.approx(moved[1], abs=0.01)
-    for phase in ("planning", "approach", "descend", "push", "retreat"):
-        assert phase in phases, phases
+    # The feedback topic and the result service are separate channels: under load the result can
+    # be handled first. The node announces every phase, settling last, before the result.
+    probe.wait_for(lambda: "settling" in phases, 30, f"the push's last feedback (so far {phases})")
+    assert "planning" in phases and [p for p in phases if p != "planning"] == [
+        "approach", "descend", "push", "retreat", "settling"], phases  # each once, in order
 
 
 def test_finished_goals_leave_the_action_status_after_result_timeout(suite) -> None:

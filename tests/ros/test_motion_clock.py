@@ -102,8 +102,8 @@ def test_a_clock_that_goes_back_ends_the_push_in_flight(ros_env, tmp_path) -> No
 
 
 def test_a_fast_clock_does_not_time_out_a_push_whose_arm_arrives(ros_env, tmp_path) -> None:
-    """The driver's clock runs at 500 x real time; the arm reaches the trajectory's end 0.5 s of
-    wall time after the trajectory came (some 250 s of its clock, far past the node-clock
+    """The driver's clock runs at 500 x real time; the arm reaches the trajectory's end 0.2 s of
+    wall time after the trajectory came (some 100 s of its clock, far past the node-clock
     deadline of duration + settle + margin). The push must succeed."""
     from geometry_msgs.msg import PoseStamped
     from rclpy.action import ActionClient
@@ -138,7 +138,7 @@ def test_a_fast_clock_does_not_time_out_a_push_whose_arm_arrives(ros_env, tmp_pa
             stamp = sec_to_time(sim_time[0])
             clock_pub.publish(Clock(clock=stamp))
             q = list(HOME_Q)
-            if trajectories and time.monotonic() - trajectories[-1][0] > 0.5:
+            if trajectories and time.monotonic() - trajectories[-1][0] > 0.2:
                 q = list(trajectories[-1][1].points[-1].positions)  # arrived, late in wall time
             joints = JointState(name=list(JOINT_NAMES), position=q)
             joints.header.stamp = stamp

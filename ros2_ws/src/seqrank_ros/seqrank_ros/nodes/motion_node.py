@@ -239,7 +239,8 @@ class MotionNode(Node):
         last = start
         # A clock that stops (the sim died, /clock lost) must not hang the action forever.
         clock_moved_at = time.monotonic()
-        phases = list(traj.phases)
+        phases = list(traj.phases)  # (name, start time), in order
+        reached = 0  # phases announced so far
         arrived = jumped = False
         while True:
             now = clock.now().nanoseconds * 1e-9
@@ -261,11 +262,15 @@ class MotionNode(Node):
                 result.message = "cancelled: arm stopped"
                 return result
             elapsed = now - start - paused_for
-            phase = next((name for name, t0 in reversed(phases) if elapsed >= t0), phases[0][0])
-            if elapsed > duration:
-                phase = "settling"
-            if phase != feedback.phase:
-                feedback = Push.Feedback(phase=phase, progress=float(min(1.0, max(0.0, elapsed / duration))))
+            # Every phase is announced once, in order, also the ones a slow loop (a loaded
+            # machine, a sim far faster than real time) stepped over between two looks.
+            while reached < len(phases) and elapsed >= phases[reached][1]:
+                feedback = Push.Feedback(phase=phases[reached][0],
+                                         progress=float(min(1.0, max(0.0, phases[reached][1] / duration))))
+                handle.publish_feedback(feedback)
+                reached += 1
+            if elapsed > duration and feedback.phase != "settling":
+                feedback = Push.Feedback(phase="settling", progress=1.0)
                 handle.publish_feedback(feedback)
             if elapsed >= duration + self.config.settle_time:
                 with self._lock:
