@@ -42,7 +42,13 @@ segments with its training pairs).
 (``VARIANTS``): ``base`` (the shipped: one model, uniform challengers, a fresh Adam and a refitted
 normalisation per training), ``ens3`` (an ensemble of 3), ``ens3_disagree`` (3 members and the
 challenger chosen by their disagreement, ``challenger_selection='disagreement'``), ``keepopt``
-(``keep_optimizer``: one Adam over the run) and ``norm_first`` (``normalization='first_train'``).
+(``keep_optimizer``: one Adam over the run), ``norm_first`` (``normalization='first_train'``),
+``confirm25``/``confirm50`` (a quarter or half of the answers held and re-asked,
+``confirm_fraction``; the confirmations count against the same answer budget), ``robust10``
+(the noise-robust Bradley-Terry loss, ``label_noise=0.1``), ``carry`` (``carry_ranking``: one
+ranking over the run instead of a fresh one per session; not with the ``fair`` protocol, whose
+held-out sessions need fresh rankings) and ``carry_max200`` (insertion only: the carried list
+bounded to 200 segments, the oldest evicted).
 
 Part B (``features``): 800 pairwise answers over random windows, the reward model on (s, a)
 as in the system, against the same model given (s, a, s' - s): how much of the gap is the model
@@ -85,6 +91,11 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "keepopt": ({}, {"keep_optimizer": True}),
     "norm_first": ({}, {"normalization": "first_train"}),
     "ens3_keep_norm": ({}, {"ensemble_size": 3, "keep_optimizer": True, "normalization": "first_train"}),
+    "confirm25": ({"confirm_fraction": 0.25}, {}),
+    "confirm50": ({"confirm_fraction": 0.5}, {}),
+    "robust10": ({}, {"label_noise": 0.1}),
+    "carry": ({"carry_ranking": True}, {}),
+    "carry_max200": ({"carry_ranking": True, "insertion_max_list": 200}, {}),
 }
 N_EVAL_PAIRS = 2000
 

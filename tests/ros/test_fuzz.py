@@ -929,7 +929,9 @@ def policy_group(group_factory):
     good, nan = _reward_blobs()
     world.model.publish(RewardModel(version=1, format="seqrank-reward-model/v1", obs_dim=10, n_actions=8,
                                     ensemble_size=1, weights=good))
-    g.probe.wait_for(lambda: g.probe.node.count_subscribers("/reward_model") >= 1, 60, "the policy node")
+    # The policy node imports torch and builds its learner before it subscribes: at a load
+    # average of 20 to 50 (two suites and two soaks at once) that took over 60 s.
+    g.probe.wait_for(lambda: g.probe.node.count_subscribers("/reward_model") >= 1, 180, "the policy node")
     client = g.probe.node.create_client(Trigger, "/policy/start_episode")
     assert client.wait_for_service(timeout_sec=60), logs(g.tmp)
     # The first episode's transitions and summary reach the probe only once its readers matched.
