@@ -68,14 +68,28 @@ def _drive(node) -> list[float]:
         pub_node.destroy_node()
 
 
+def _check(node_class) -> None:
+    """Start ``node_class`` in this process, drive it, and check the state it held."""
+    import rclpy
+
+    rclpy.init()
+    try:
+        node = node_class()
+        node.seen = []
+        seen = _drive(node)
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()
+    assert len(seen) >= 10
+    _assert_never_back(seen)
+
+
 def _assert_never_back(seen: list[float]) -> None:
     back = [(a, b) for a, b in zip(seen, seen[1:]) if b < a]
     assert not back, f"{len(back)} of {len(seen)} callbacks left an older state than before, e.g. {back[:3]}"
 
 
 def test_the_motion_node_plans_from_the_newest_joints_it_received() -> None:
-    import rclpy
-
     from seqrank_ros.nodes.motion_node import MotionNode
 
     class Recording(MotionNode):
@@ -87,21 +101,10 @@ def test_the_motion_node_plans_from_the_newest_joints_it_received() -> None:
             with self._lock:
                 self.seen.append(self._q_stamp)
 
-    rclpy.init()
-    try:
-        node = Recording()
-        node.seen = []
-        seen = _drive(node)
-        node.destroy_node()
-    finally:
-        rclpy.shutdown()
-    assert len(seen) >= 10
-    _assert_never_back(seen)
+    _check(Recording)
 
 
 def test_the_policy_node_observes_the_newest_joints_it_received() -> None:
-    import rclpy
-
     from seqrank_ros.nodes import policy_node
 
     class Recording(policy_node.PolicyNode):
@@ -115,13 +118,4 @@ def test_the_policy_node_observes_the_newest_joints_it_received() -> None:
         def _run(self) -> None:  # no loop: only the subscriptions are under test
             return
 
-    rclpy.init()
-    try:
-        node = Recording()
-        node.seen = []
-        seen = _drive(node)
-        node.destroy_node()
-    finally:
-        rclpy.shutdown()
-    assert len(seen) >= 10
-    _assert_never_back(seen)
+    _check(Recording)
