@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -199,3 +200,26 @@ def test_seqrank_up_refuses_a_bad_network_and_writes_nothing(tmp_path) -> None:
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "peer 'no-such-host.invalid' does not resolve" in proc.stderr
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("profile", ["nominal", "shifted", "real"])
+def test_the_motion_node_plans_for_the_sim_profiles_block_and_push(profile, tmp_path) -> None:
+    """Under the sim, the motion node's block size and push distance are the profile's, the same
+    the in-process env plans with (on `real`: a 5.5 cm block, 7 cm pushes); --params still wins,
+    and without the sim (a real arm) the node's own defaults stay."""
+    from seqrank_ros.launcher import build_params
+    from sim.env import PushEnv
+
+    env = PushEnv(profile=profile)
+    try:
+        expected = {"planner.block_half_size": env.motion_config.block_half_size,
+                    "default_distance": env.push_distance}
+    finally:
+        env.close()
+    motion = build_params(profile, "root", None, sim_time=True)["motion"]["ros__parameters"]
+    assert {k: motion[k] for k in expected} == pytest.approx(expected)
+    user = tmp_path / "mine.yaml"
+    user.write_text(yaml.safe_dump({"motion": {"ros__parameters": {"default_distance": 0.04}}}))
+    assert build_params(profile, "root", str(user), sim_time=True)["motion"]["ros__parameters"]["default_distance"] == 0.04
+    real_arm = build_params(profile, "root", None, sim_time=False)
+    assert "planner.block_half_size" not in real_arm.get("motion", {}).get("ros__parameters", {})

@@ -62,6 +62,16 @@ def build_params(profile: str, method: str, user_file: str | None, sim_time: boo
         "sim": {"ros__parameters": {"profile": profile, "use_sim_time": False}},
         "preference": {"ros__parameters": {"method": method}},
     })
+    if sim_time:
+        # The sim stands in for the arm, so the motion node plans for the profile's block and
+        # pushes as far as the profile does, exactly as the in-process env (sim.env) does: on
+        # `real` a 5.5 cm block and 7 cm pushes, where the node's defaults are 5 cm and 5 cm.
+        # On a real arm (no sim node) they are the operator's to set (--params).
+        from sim.profiles import get_profile
+
+        shape = get_profile(profile)
+        params = _merge(params, {"motion": {"ros__parameters": {
+            "planner.block_half_size": shape.block_size / 2, "default_distance": shape.push_distance}}})
     if overrides:
         params = _merge(params, overrides)
     if user_file:
