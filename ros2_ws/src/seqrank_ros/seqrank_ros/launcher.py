@@ -33,7 +33,7 @@ import yaml
 
 from seqrank_core.paths import DATA_DIR_ENV  # noqa: E402 (the data folder has one owner)
 from seqrank_ros.network import Network
-from seqrank_ros.registry import DEFAULT_NODES, NODES, UP_NODES  # noqa: E402
+from seqrank_ros.registry import DEFAULT_NODES, NODES, STOP_GRACE_S, UP_NODES  # noqa: E402
 
 #: Node name -> module (``python -m``), from the one registry (``seqrank_ros.registry``). All
 #: nodes that exist in this checkout run by default.
@@ -174,7 +174,8 @@ class Launcher:
         return child.proc.pid if child.proc is not None else None
 
     def stop(self) -> None:
-        """SIGINT every node, wait up to ``grace`` seconds, then SIGKILL what is left."""
+        """SIGINT every node, wait up to ``grace`` seconds (a node in ``registry.STOP_GRACE_S``:
+        its own, if longer), then SIGKILL what is left."""
         self._stopping = True
         running = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
         for c in running:
@@ -182,12 +183,13 @@ class Launcher:
                 os.killpg(c.proc.pid, signal.SIGINT)
             except ProcessLookupError:
                 pass
-        deadline = time.monotonic() + self.grace
+        start = time.monotonic()
         for c in running:
+            grace = max(self.grace, STOP_GRACE_S.get(c.name, 0.0))  # the recorder drains first
             try:
-                c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                c.proc.wait(timeout=max(0.1, start + grace - time.monotonic()))
             except subprocess.TimeoutExpired:
-                self.echo(f"[up] {c.name} did not stop in {self.grace:.0f} s: killing it")
+                self.echo(f"[up] {c.name} did not stop in {grace:.0f} s: killing it")
                 try:
                     os.killpg(c.proc.pid, signal.SIGKILL)
                 except ProcessLookupError:

@@ -156,7 +156,11 @@ def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | No
 
     ``drain_s > 0`` (the recorder): on SIGINT/SIGTERM the node first takes, for at most
     ``drain_s`` seconds, the messages DDS has already received and acknowledged for it, until
-    ``node.progress()`` stops moving; only then is it closed. rclpy's own signal handler would
+    ``node.progress()`` stops moving over :data:`DRAIN_IDLE_SPINS` spins in a row, each
+    waiting up to 50 ms for work (counted in spins, not in wall time: a loaded machine that
+    deschedules the process for a while does not end the drain, whose messages are still there
+    when it runs again; a 0.3 s quiet window did, and lost 4,178 of 9,000 acknowledged messages
+    beside two test suites and a soak); only then is it closed. rclpy's own signal handler would
     shut the context down at once and lose them: a reliable subscriber that lags its publishers
     holds up to its queue depth of acknowledged samples. A second signal stops the drain.
 
@@ -218,6 +222,10 @@ def _finish(node: Node | None) -> None:
     shutdown_rclpy()
 
 
+#: Spins in a row without progress that end a drain (run_node's ``drain_s``).
+DRAIN_IDLE_SPINS = 6
+
+
 def _run_draining(factory: Callable[[], Node], threads: int, args: list[str] | None, drain_s: float) -> int:
     """run_node with our own SIGINT/SIGTERM handling and a drain before close (see run_node)."""
     import signal
@@ -243,13 +251,13 @@ def _run_draining(factory: Callable[[], Node], threads: int, args: list[str] | N
         _spin_until(executor, node, stop.is_set)
         progress = getattr(node, "progress", None)
         if progress is not None and rclpy.ok():
-            deadline, last, quiet_since = time.monotonic() + drain_s, progress(), time.monotonic()
+            deadline, last, idle = time.monotonic() + drain_s, progress(), 0
             while signals[0] < 2 and rclpy.ok() and time.monotonic() < deadline:
                 _spin_until(executor, node, lambda: True, timeout=0.05)
-                now, value = time.monotonic(), progress()
-                if value != last:
-                    last, quiet_since = value, now
-                elif now - quiet_since >= 0.3:
+                value = progress()
+                idle = 0 if value != last else idle + 1
+                last = value
+                if idle >= DRAIN_IDLE_SPINS:
                     break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -17,6 +17,9 @@ NODES: dict[str, tuple[str, str]] = {
     "console": ("seqrank_ros.console.console_node", "console_node"),
     "player": ("seqrank_ros.bags.player", "player_node"),
 }
+#: Seconds the launcher waits for a node to stop after SIGINT before it kills it, where that is
+#: longer than its grace: the recorder first writes what DDS acknowledged for it (bags.recorder.DRAIN_S).
+STOP_GRACE_S: dict[str, float] = {"recorder": 35.0}
 #: Nodes ``seqrank up`` may start (the player replays a bag instead of a live suite).
 UP_NODES = tuple(n for n in NODES if n != "player")
 #: Nodes started when ``--nodes`` is not given (the console serves a web page: opt in).

@@ -95,8 +95,10 @@ class RecorderConfig:
         return not (self.exclude and re.fullmatch(self.exclude, topic))
 
 
-#: Seconds the recorder may spend, once told to stop, writing the messages it already received.
-DRAIN_S = 5.0
+#: Seconds the recorder may spend, once told to stop, writing the messages it already received
+#: (its queue of up to ``queue_depth`` acknowledged samples per topic: 9,000 took over 5 s on a
+#: loaded 2-core machine). The launcher waits this long for it (registry.STOP_GRACE_S).
+DRAIN_S = 30.0
 
 
 class RecorderNode(Node):
