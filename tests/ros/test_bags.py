@@ -678,12 +678,22 @@ def test_sample_bag_holds_the_suite_topics() -> None:
     assert all(a.label in (1, 2, 3, 4) and a.left.length > 0 for a in answers)
 
 
-def _call(node, client, request, timeout: float = 30.0):
+def _call(node, client, request, timeout: float = 30.0, resend_s: float = 0.0):
+    """One service call, answered within ``timeout``. ``resend_s`` > 0, for a request that may
+    be sent twice (a query): sent again every ``resend_s`` until answered. A first call can be
+    lost: a server may take the request before it has matched the client's response reader, and
+    then DDS drops the reply ("failed to send response (timeout)"); it did in a load round."""
     import rclpy
 
     assert client.wait_for_service(timeout_sec=timeout), f"{client.srv_name} not available"
+    deadline = time.monotonic() + timeout
     future = client.call_async(request)
-    rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+    while True:
+        left = deadline - time.monotonic()
+        rclpy.spin_until_future_complete(node, future, timeout_sec=min(left, resend_s) if resend_s else left)
+        if future.done() or time.monotonic() >= deadline:
+            break
+        future = client.call_async(request)
     assert future.done(), f"{client.srv_name} did not answer"
     return future.result()
 
@@ -713,7 +723,7 @@ def test_replaying_answers_into_a_preference_node_never_counts_them(tmp_path: Pa
         status = node.create_client(GetStatus, "/preference/status")
         submit = node.create_client(SubmitPreference, "/preference/submit")
         player.wait(timeout=40)
-        s = _call(node, status, GetStatus.Request())
+        s = _call(node, status, GetStatus.Request(), resend_s=5.0)
         refused = _call(node, submit, SubmitPreference.Request(query_id=replayed_ids[0], label=1,
                                                                source="replay"))
         s2 = _call(node, status, GetStatus.Request())
@@ -748,7 +758,7 @@ def test_player_services_pause_step_resume_and_clock(tmp_path: Path, ros_env) ->
         node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec * 10**9 + m.clock.nanosec), 100)
         srv = {n: node.create_client(Trigger, f"/rosbag2_player/{n}")
                for n in ("is_paused", "play_next", "resume", "pause")}
-        assert _call(node, srv["is_paused"], Trigger.Request()).message == "true"
+        assert _call(node, srv["is_paused"], Trigger.Request(), resend_s=5.0).message == "true"
         # Stepped messages reach only matched subscribers: wait for discovery, not a fixed time.
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and (node.count_publishers("/joint_states") < 1
