@@ -29,7 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated nodes to start (default: sim,motion,policy,preference,"
                         "teacher,recorder; also: console)")
     parser.add_argument("--profile", choices=("nominal", "shifted", "real"), default="nominal",
-                        help="sim profile (default: nominal)")
+                        help="sim profile (default: nominal); with the sim, the motion node also "
+                             "plans for the profile's block size and pushes its push distance, as "
+                             "`seqrank train` does (on real: 5.5 cm block, 7 cm pushes)")
     parser.add_argument("--method", choices=("root", "sequential", "pairwise", "insertion"), default="root",
                         help="comparison method of the preference node (default: root)")
     parser.add_argument("--teacher", default="oracle",
