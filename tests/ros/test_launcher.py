@@ -223,3 +223,21 @@ def test_the_motion_node_plans_for_the_sim_profiles_block_and_push(profile, tmp_
     assert build_params(profile, "root", str(user), sim_time=True)["motion"]["ros__parameters"]["default_distance"] == 0.04
     real_arm = build_params(profile, "root", None, sim_time=False)
     assert "planner.block_half_size" not in real_arm.get("motion", {}).get("ros__parameters", {})
+
+
+def test_the_sim_node_takes_every_profile_that_seqrank_up_offers() -> None:
+    """`seqrank up --profile shifted` used to start a sim node that refused its own profile
+    (its config knew only nominal and real): every profile of sim/profiles.py is taken, an
+    unknown one is refused with the list."""
+    from seqrank_ros.nodes.sim_node import SimNodeConfig
+    from seqrank_cli import up
+    from sim.profiles import PROFILES
+
+    parser = __import__("argparse").ArgumentParser()
+    up.add_arguments(parser)
+    offered = next(a.choices for a in parser._actions if a.dest == "profile")
+    assert set(offered) == set(PROFILES)
+    for name in offered:
+        assert SimNodeConfig(profile=name).profile == name
+    with pytest.raises(ValueError, match="profile must be one of"):
+        SimNodeConfig(profile="moon")

@@ -38,7 +38,8 @@ class SimNodeConfig:
     """Parameters of the sim node."""
 
     profile: str = "nominal"
-    """Scene profile: ``nominal`` (pre-training) or ``real`` (the shifted stand-in for the arm)."""
+    """Scene profile: ``nominal`` (pre-training), ``shifted`` or ``real`` (the stand-in for the
+    authors' arm); ``sim/profiles.py`` defines them."""
     real_time_factor: float = 1.0
     """Sim seconds per wall second; 0 runs as fast as possible."""
     joint_state_rate: float = 125.0
@@ -58,8 +59,10 @@ class SimNodeConfig:
     """Frame of the tcp, block and target poses."""
 
     def __post_init__(self) -> None:
-        if self.profile not in ("nominal", "real"):
-            raise ValueError(f"profile must be 'nominal' or 'real', got {self.profile!r}")
+        from sim.profiles import PROFILES  # plain data, no MuJoCo
+
+        if self.profile not in PROFILES:
+            raise ValueError(f"profile must be one of {sorted(PROFILES)}, got {self.profile!r}")
         if not (math.isfinite(self.real_time_factor) and self.real_time_factor >= 0.0):
             raise ValueError(f"real_time_factor must be >= 0, got {self.real_time_factor}")
         if not (math.isfinite(self.fast_tick) and 0.0 < self.fast_tick <= 0.1):
