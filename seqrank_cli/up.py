@@ -55,6 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--status-period", type=float, default=5.0, help="seconds between status lines")
     parser.add_argument("--max-restarts", type=int, default=5,
                         help="respawns allowed per node within a minute before giving up")
+    parser.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                        help="one node parameter, applied after --params (repeatable; VALUE is "
+                             "YAML, e.g. --set policy.checkpoint_in=runs/x/checkpoint.pt)")
     parser.add_argument("--network", nargs="+", default=None, metavar=("MODE", "ADDRESSES"),
                         help="which hosts may reach the nodes: local (the default: this host only, "
                         "whatever the environment's ROS_AUTOMATIC_DISCOVERY_RANGE says), subnet "
@@ -70,7 +73,7 @@ class _Monitor:
     def __init__(self) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
-        from seqrank_interfaces.msg import EpisodeSummary
+        from seqrank_interfaces.msg import EpisodeSummary, Transition
         from seqrank_interfaces.srv import GetStatus
 
         from rclpy.signals import SignalHandlerOptions
@@ -82,12 +85,19 @@ class _Monitor:
         self.status_client = self.node.create_client(GetStatus, "/preference/status")
         self.episodes: list = []
         self.node.create_subscription(EpisodeSummary, "/policy/episode", self.episodes.append, 50)
+        #: time.monotonic() of the first /policy/transition: the first push done (None: none yet).
+        self.first_transition_at: float | None = None
+        self.node.create_subscription(Transition, "/policy/transition", self._on_transition, 50)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._stop = False
         self._thread.start()
         self._GetStatus = GetStatus
+
+    def _on_transition(self, _msg) -> None:
+        if self.first_transition_at is None:
+            self.first_transition_at = time.monotonic()
 
     def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException
@@ -152,6 +162,46 @@ def _use_network_here(env: dict[str, str]) -> None:
             os.environ.pop(name, None)
 
 
+def _apply_set(overrides: dict, item: str) -> None:
+    """``NODE.PARAM=VALUE`` into ``overrides`` (VALUE parsed as YAML); ValueError when malformed."""
+    import yaml
+
+    key, sep, value = item.partition("=")
+    node, dot, param = key.partition(".")
+    if not (sep and dot and node and param):
+        raise ValueError(f"--set takes NODE.PARAM=VALUE, got {item!r}")
+    try:
+        parsed = yaml.safe_load(value) if value else ""
+    except yaml.YAMLError as exc:
+        raise ValueError(f"--set {item!r}: the value is not YAML ({exc})") from None
+    if isinstance(parsed, (dict, list)) or parsed is None:
+        raise ValueError(f"--set {item!r}: the value must be a number, a bool or a string")
+    from seqrank_ros.registry import PARAMETERS, parameter_names
+
+    if node not in PARAMETERS:
+        raise ValueError(f"--set {item!r}: no node {node!r}; nodes: {', '.join(PARAMETERS)}")
+    known = parameter_names(node)
+    if param not in known:
+        close = __import__("difflib").get_close_matches(param, sorted(known), n=3)
+        raise ValueError(f"--set {item!r}: the {node} node has no parameter {param!r}"
+                         + (f" (did you mean {', '.join(close)}?)" if close else ""))
+    overrides.setdefault(node, {"ros__parameters": {}}).setdefault("ros__parameters", {})[param] = parsed
+
+
+def _write_episodes(path: Path, episodes: list) -> None:
+    """Every /policy/episode summary the status monitor saw, one JSON object a line (what
+    `seqrank demo` plots)."""
+    import json
+
+    with open(path, "w") as f:
+        for e in episodes:
+            f.write(json.dumps({"episode": int(e.episode), "total_steps": int(e.total_steps),
+                                "length": int(e.length), "success": bool(e.success),
+                                "true_return": float(e.true_return), "epsilon": float(e.epsilon),
+                                "reward_model_version": int(e.reward_model_version),
+                                "evaluation": bool(e.evaluation)}) + "\n")
+
+
 def run_data_dir(explicit: str | None, run_dir: Path, environ: dict[str, str] | None = None) -> Path:
     """The data folder of a run: ``--data-dir``, else ``$SEQRANK_DATA_DIR``, else ``<run dir>/data``
     (absolute, so every node resolves the same folder)."""
@@ -175,6 +225,13 @@ def run(args: argparse.Namespace) -> int:
     except NetworkError as exc:
         print(f"seqrank up: {exc}", file=sys.stderr)
         return 2
+    sets: dict = {}
+    try:  # a bad --set too changes nothing
+        for item in args.set:
+            _apply_set(sets, item)
+    except ValueError as exc:
+        print(f"seqrank up: {exc}", file=sys.stderr)
+        return 2
     nodes = [n.strip() for n in args.nodes.split(",") if n.strip()] if args.nodes else [
         n for n in DEFAULT_NODES if n in available_nodes()]
     name = args.name or datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -192,10 +249,10 @@ def run(args: argparse.Namespace) -> int:
         if args.feedback_start < 0:
             print(f"seqrank up: --feedback-start must be >= 0, got {args.feedback_start}", file=sys.stderr)
             return 2
-        overrides["preference"] = {"ros__parameters": {"feedback_start": int(args.feedback_start)}}
+        overrides.setdefault("preference", {"ros__parameters": {}})["ros__parameters"]["feedback_start"] = int(args.feedback_start)
     try:
         params = build_params(args.profile, args.method, args.params, sim_time="sim" in nodes,
-                              overrides=overrides)
+                              overrides=overrides, sets=sets)
         params_file = run_dir / "params.yaml"
         params_file.write_text(yaml.safe_dump(params, sort_keys=False))
         launcher = Launcher(nodes, params_file, run_dir / "logs", env=env, max_restarts=args.max_restarts,
@@ -216,6 +273,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"seqrank up: warning: {warning}", file=sys.stderr)
     print(f"[up] {network.describe(env)}", flush=True)
     _use_network_here(launcher.env)  # the status monitor below is a participant too
+    started_at = time.monotonic()
     launcher.start()
     monitor = _Monitor()
     t0 = time.monotonic()
@@ -244,8 +302,11 @@ def run(args: argparse.Namespace) -> int:
     print(line)
     summary = {"run": name, "nodes": nodes, "profile": args.profile, "method": args.method,
                "network": network.mode, **info,
+               "first_push_s": (round(monitor.first_transition_at - started_at, 1)
+                                if monitor.first_transition_at is not None else None),
                "logs": str(run_dir / "logs"), "data_dir": str(data_dir),
                "bag": str(bag_dir) if "recorder" in nodes else None}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    _write_episodes(run_dir / "episodes.jsonl", monitor.episodes)
     print("[up] summary: " + json.dumps(summary))
     return 0

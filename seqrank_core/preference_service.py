@@ -69,7 +69,7 @@ class PreferenceService:
 
     def __init__(self, obs_dim: int, n_actions: int, config: CollectorConfig, rng: np.random.Generator,
                  store_path: str | Path | None = None, background: bool = False,
-                 listener: ServiceListener | None = None) -> None:
+                 listener: ServiceListener | None = None, warm_model: RewardModel | None = None) -> None:
         from dataclasses import replace
 
         self.lock = threading.RLock()
@@ -90,6 +90,17 @@ class PreferenceService:
                 raise
         else:
             self.collector = PreferenceCollector(obs_dim, n_actions, config, rng)
+        #: True when ``warm_model`` became this service's first reward model (CollectorConfig
+        #: aside: a fine-tuning run's option, see PreferenceCollector.warm_start).
+        self.warm_started = False
+        if warm_model is not None and self.collector.reward_model_version == 0:
+            try:
+                self.collector.warm_start(warm_model)
+            except BaseException:
+                if self.store is not None:
+                    self.store.close()
+                raise
+            self.warm_started = True
         stored = self.store.reward_model() if self.store is not None else None
         self._trained_sessions = stored[2] if stored else 0  # sessions a finished or running training covers
         self._training: threading.Thread | None = None

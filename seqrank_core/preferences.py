@@ -697,6 +697,28 @@ class PreferenceCollector:
         rows = np.array([i for i in train_rows if keys[int(i)] in direct], dtype=np.int64)
         return data.subset(rows) if len(rows) else None
 
+    def warm_start(self, model: RewardModel) -> None:
+        """Start from ``model`` (a reward model trained elsewhere, e.g. in pre-training) as
+        version 1, before any training of this collector: queries, the policy's relabelling and
+        the next trainings (which continue the current model) all build on it. The paper
+        re-initialises instead; this is the fine-tuning option ``init_reward_model``.
+
+        Raises:
+            ValueError: a model was trained here already, or ``model`` does not fit the
+                collector (its observation size, actions or input form).
+        """
+        if self.reward_model_version:
+            raise ValueError(f"warm start needs a collector with no reward model yet (it has v{self.reward_model_version})")
+        mine = self.reward_model
+        if (model.obs_dim, model.n_actions) != (mine.obs_dim, mine.n_actions):
+            raise ValueError(f"warm-start reward model is for obs_dim {model.obs_dim}, {model.n_actions} actions; "
+                             f"this collector has {mine.obs_dim}, {mine.n_actions}")
+        if model.config.inputs != mine.config.inputs:
+            raise ValueError(f"warm-start reward model has inputs {model.config.inputs!r}; this collector's "
+                             f"reward.inputs is {mine.config.inputs!r}")
+        self.reward_model = model
+        self.reward_model_version = 1
+
     def finish_training(self, job: RewardTraining) -> TrainReport:
         """Install a finished :class:`RewardTraining` as the current model (version + 1)."""
         if job.report is None:

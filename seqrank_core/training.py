@@ -45,7 +45,7 @@ from seqrank_core.dqn import DQNAgent, DQNConfig, read_dqn_state
 from seqrank_core.learner import REWARD_NORMALIZATIONS, REWARD_SOURCES, ActingLearner, LearnerConfig
 from seqrank_core.preference_service import PreferenceService
 from seqrank_core.preferences import CollectorConfig, PreferenceCollector
-from seqrank_core.reward_model import RewardModelConfig, segment_next_observations
+from seqrank_core.reward_model import RewardModel, RewardModelConfig, segment_next_observations
 from seqrank_core.segments import SegmentConfig
 from seqrank_core.teachers import TEACHERS, RecentReturns, TeacherConfig, make_teacher
 
@@ -90,6 +90,10 @@ class TrainConfig:
     """Checkpoint to fine-tune from: loads the DQN weights; the reward model starts afresh."""
     init_replay: bool = False
     """With ``init``, also load the checkpoint's replay (off: it holds another profile's dynamics)."""
+    init_reward_model: bool = False
+    """With ``init``, also start the reward model from the checkpoint's (a warm start: the first
+    model is the pre-training's, and each session continues it). Off: a fresh reward model, as
+    the paper's fine-tuning (Table 4) does."""
     feedback_budget: int = 800
     """Total teacher answers over the run (the paper's 0.8K)."""
     feedback_start: int = 1_000
@@ -193,6 +197,9 @@ class TrainConfig:
                      "eval_episodes", "final_eval_episodes", "torch_threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.init_reward_model and not (self.init and self.reward == "learned"):
+            raise ValueError("init_reward_model needs init (a checkpoint to take the reward model from) "
+                             "and reward 'learned'")
         self.teacher_config()  # validates the overrides (TeacherConfig raises ValueError)
         self.collector_config().check_reward_model()  # validates segment, collector and reward fields
         self.learner_config()  # validates the learner's fields (pessimism_beta)
@@ -563,6 +570,18 @@ def _save_checkpoint(path: Path, agent: DQNAgent, collector: PreferenceCollector
     atomic_torch_save(state, path)
 
 
+def init_reward_model(path: str | Path) -> RewardModel:
+    """The reward model of a `seqrank train` checkpoint (``init_reward_model``'s warm start);
+    ValueError when the file holds none (a true-reward run) or is not such a checkpoint."""
+    try:
+        blob = load_checkpoint(path)["reward_model"]
+    except (KeyError, RuntimeError) as exc:
+        raise ValueError(f"{path}: not a seqrank train checkpoint ({exc})") from None
+    if not blob:
+        raise ValueError(f"{path} holds no reward model (a run on the true reward?): nothing to warm-start from")
+    return RewardModel.from_bytes(blob)
+
+
 def _load_init(agent_config: DQNConfig, path: str) -> tuple[dict[str, Any], DQNConfig]:
     """The DQN state of a train checkpoint or a ``DQNAgent.save`` file, and a config whose
     network shape matches it (the run's other DQN settings are kept)."""
@@ -664,7 +683,14 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
         if learned:
             # A new collector means a freshly initialised reward model, also when fine-tuning (paper).
             # In memory: a run's answers live in its checkpoint, not in a label store.
-            service = PreferenceService(obs_dim, n_actions, config.collector_config(), collector_rng)
+            warm = None
+            if config.init and config.init_reward_model:
+                warm = init_reward_model(config.init)
+            service = PreferenceService(obs_dim, n_actions, config.collector_config(), collector_rng,
+                                        warm_model=warm)
+            if service.warm_started:  # acts on the pre-training's reward from the first push
+                learner.set_reward_model(service.reward_model, service.reward_model_version,
+                                         service.reward_model_answers)
             teacher = make_teacher(config.teacher, **config.teacher_overrides())
         collector = service.collector if service else None
 

@@ -148,6 +148,46 @@ def test_init_fine_tunes_pretrained_dqn_with_fresh_reward_model(tmp_path: Path) 
         assert len(tuned.buffer) == replay_size
 
 
+def test_init_reward_model_warm_starts_the_reward_model_and_the_learner_acts_on_it(tmp_path: Path) -> None:
+    """--init-reward-model: the fine-tuning run's first reward model is the pre-training's (v1,
+    the same per-step rewards), the learner relabels with it from the first push, and the
+    sessions continue it; without the flag the run starts from a fresh model, as the paper's
+    fine-tuning does. A true-reward checkpoint has no model to warm-start from: a clear error."""
+    from seqrank_core.training import init_reward_model
+
+    pre = train(_config(tmp_path / "pre", steps=300, feedback_start=50, feedback_interval=50,
+                        answers_per_session=10, feedback_budget=40), env_factory=PointPushEnv, progress=False)
+    assert pre["summary"]["reward_model_version"] >= 1
+    init = tmp_path / "pre" / "run" / "checkpoint.pt"
+    warm = init_reward_model(init)
+    seen: list[tuple[int, int]] = []
+    probe = np.random.default_rng(0).normal(size=(32, 6)).astype(np.float32)
+    actions = np.arange(32) % 8
+
+    def on_step(step, learner, service):
+        if step == 1:
+            np.testing.assert_allclose(service.reward_model.step_rewards(probe, actions, probe + 0.01),
+                                       warm.step_rewards(probe, actions, probe + 0.01))
+        seen.append((learner.reward_model_version, service.collector.feedback_count))
+
+    config = _config(tmp_path / "ft", steps=120, init=str(init), init_reward_model=True, feedback_start=60,
+                     feedback_interval=50, answers_per_session=10, feedback_budget=20, profile="real")
+    metrics = train(config, env_factory=PointPushEnv, on_step=on_step, progress=False)
+    assert seen[0] == (1, 0)  # the pre-training's model before any answer of this run
+    assert metrics["summary"]["reward_model_version"] >= 2  # sessions trained on top of it
+    fresh_seen: list[int] = []
+    fresh = _config(tmp_path / "fresh", steps=40, init=str(init), feedback_start=10_000, profile="real")
+    train(fresh, env_factory=PointPushEnv, on_step=lambda s, l, v: fresh_seen.append(l.reward_model_version),
+          progress=False)
+    assert set(fresh_seen) == {0}
+    true_run = train(_config(tmp_path / "true", steps=50, reward="true"), env_factory=PointPushEnv, progress=False)
+    assert true_run["summary"]["steps"] == 50
+    with pytest.raises(ValueError, match="holds no reward model"):
+        init_reward_model(tmp_path / "true" / "run" / "checkpoint.pt")
+    with pytest.raises(ValueError, match="needs init"):
+        TrainConfig(init_reward_model=True)
+
+
 @pytest.mark.parametrize(
     "changes, bad",
     [({"reward": "oracle"}, "oracle"), ({"method": "tree"}, "tree"), ({"teacher": "sage"}, "sage"),

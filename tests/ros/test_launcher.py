@@ -4,6 +4,7 @@ clean shutdown with no orphans."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -241,3 +242,50 @@ def test_the_sim_node_takes_every_profile_that_seqrank_up_offers() -> None:
         assert SimNodeConfig(profile=name).profile == name
     with pytest.raises(ValueError, match="profile must be one of"):
         SimNodeConfig(profile="moon")
+
+
+def test_the_registry_names_every_config_a_node_declares_its_parameters_from() -> None:
+    """`seqrank up --set` checks names against registry.PARAMETERS: it must list, in order, the
+    config dataclasses each node passes to declare_config (read from the node's own source)."""
+    import importlib
+    import inspect
+    import re
+
+    from seqrank_ros.registry import NODES, PARAMETERS
+
+    assert set(PARAMETERS) == set(NODES)
+    for node, (module, _script) in NODES.items():
+        source = inspect.getsource(importlib.import_module(module))
+        declared = re.findall(r'declare_config\(self, (\w+)(?:, prefix="([^"]*)")?\)', source)
+        assert declared, node
+        assert declared == [(ref.split(":")[1], prefix) for ref, prefix in PARAMETERS[node]], node
+
+
+def test_seqrank_up_set_takes_node_parameters_and_refuses_unknown_ones(tmp_path) -> None:
+    """--set NODE.PARAM=VALUE lands in the run's parameter file after --params; a misspelt
+    parameter (which ROS would silently ignore) or node is refused, exit 2, nothing written."""
+    from seqrank_cli import up
+
+    sets: dict = {}
+    for item in ("policy.dqn.start_epsilon=0.3", "policy.checkpoint_in=runs/x/checkpoint.pt",
+                 "preference.session_interval=100", "console.port=9000"):
+        up._apply_set(sets, item)
+    assert sets == {"policy": {"ros__parameters": {"dqn.start_epsilon": 0.3, "checkpoint_in": "runs/x/checkpoint.pt"}},
+                    "preference": {"ros__parameters": {"session_interval": 100}},
+                    "console": {"ros__parameters": {"port": 9000}}}
+    from seqrank_ros.launcher import build_params
+
+    user = tmp_path / "mine.yaml"
+    user.write_text(yaml.safe_dump({"preference": {"ros__parameters": {"session_interval": 7, "feedback_start": 3}}}))
+    merged = build_params("real", "root", str(user), sim_time=True, sets=sets)["preference"]["ros__parameters"]
+    assert (merged["session_interval"], merged["feedback_start"]) == (100, 3)
+    for bad, why in (("policy.dqn.strat_epsilon=0.3", "did you mean dqn.start_epsilon"),
+                     ("polcy.seed=1", "no node 'polcy'"), ("policy.seed", "NODE.PARAM=VALUE"),
+                     ("policy.seed=[1, 2]", "a number, a bool or a string")):
+        with pytest.raises(ValueError, match=re.escape(why)):
+            up._apply_set({}, bad)
+        proc = subprocess.run([sys.executable, "-m", "seqrank_cli.main", "up", "--nodes", "teacher",
+                               "--run-dir", str(tmp_path / "run"), "--set", bad],
+                              cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and why in proc.stderr, proc.stdout + proc.stderr
+        assert not (tmp_path / "run").exists()

@@ -53,8 +53,9 @@ def _merge(base: dict, extra: dict) -> dict:
 
 
 def build_params(profile: str, method: str, user_file: str | None, sim_time: bool,
-                 overrides: dict | None = None) -> dict:
-    """The run's parameter tree: package defaults, CLI choices, then the user's YAML file."""
+                 overrides: dict | None = None, sets: dict | None = None) -> dict:
+    """The run's parameter tree: package defaults, CLI choices (``overrides``), the user's YAML
+    file, then single parameters given on the command line (``sets``, `seqrank up --set`)."""
     defaults_path = Path(__file__).resolve().parents[1] / "config" / "defaults.yaml"
     params: dict = yaml.safe_load(defaults_path.read_text()) if defaults_path.exists() else {}
     params = _merge(params, {
@@ -79,6 +80,8 @@ def build_params(profile: str, method: str, user_file: str | None, sim_time: boo
         if not isinstance(loaded, dict):
             raise ValueError(f"{user_file}: expected a mapping of node names to ros__parameters")
         params = _merge(params, loaded)
+    if sets:
+        params = _merge(params, sets)
     return params
 
 

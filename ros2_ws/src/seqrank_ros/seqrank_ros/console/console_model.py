@@ -66,7 +66,7 @@ class ConsoleConfig:
     profile: str = "nominal"
     """Sim profile whose block size the renderer draws."""
     poll_period: float = 1.0
-    """Seconds between GetStatus / GetQuery polls (the latched pending_query topic does the rest)."""
+    """Wall seconds between GetStatus / GetQuery polls (the latched pending_query topic does the rest)."""
     service_timeout: float = 5.0
     """Seconds to wait for the preference node to answer a service call."""
     source: str = "console"

@@ -18,6 +18,7 @@ import time
 from collections import deque
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from seqrank_interfaces.msg import Query
@@ -43,6 +44,10 @@ def _jsonable(value):
     return value
 
 
+#: Seconds since a page's last /api/query for the console to count it as open (ConsoleNode.page_open).
+PAGE_OPEN_S = 60.0
+
+
 class ConsoleNode(Node):
     """Holds the pending query and the status for the web server or the terminal UI."""
 
@@ -62,9 +67,13 @@ class ConsoleNode(Node):
         self.create_subscription(Query, names.PENDING_QUERY, self._on_pending, LATCHED)
         self._polls_in_flight: set[str] = set()
         self._counts = {"queries_shown": 0, "queries_dropped": 0}
-        self.create_timer(self.config.poll_period, self._poll)
+        # Wall clock: on the node clock, under a sim far faster than real time, the poll fired
+        # on every /clock message (two service calls each, up to 100 times a wall second).
+        self.create_timer(self.config.poll_period, self._poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
         Diagnostics(self, lambda: (DiagnosticStatus.OK, "console", dict(self._counts)))
         self.server = None
+        #: time.monotonic() of the last /api/query request of a page (None: no page yet).
+        self.page_seen_at: float | None = None
         if web:
             from seqrank_ros.console.console_web import ConsoleServer
 
@@ -82,6 +91,14 @@ class ConsoleNode(Node):
             self.get_logger().info(f"console at {local}; "
                                    f"{'plot mode' if self.config.plot else 'rendered clips'}")
 
+    def page_open(self, within_s: float = PAGE_OPEN_S) -> bool:
+        """A console page asked for a query in the last ``within_s`` seconds (a page long-polls
+        /api/query all the time it is open); the terminal UI (no web server) always counts."""
+        if self.server is None:
+            return True
+        seen = self.page_seen_at
+        return seen is not None and time.monotonic() - seen < within_s
+
     # -- from the preference node ----------------------------------------------------------------
     def _on_pending(self, msg: Query) -> None:
         self._show(msg, "waiting for segments" if not msg.available else "")
@@ -95,7 +112,10 @@ class ConsoleNode(Node):
             self.get_logger().error(f"query not shown: {exc}", throttle_duration_sec=5.0)
             return
         self._counts["queries_shown"] += query is not None
-        if query is not None:  # pre-render both sides while the operator still looks at the last one
+        if query is not None and self.page_open():
+            # Pre-render both sides while the operator still looks at the last one. With no page
+            # open (a scripted teacher answers, nobody watches) nothing is rendered ahead: that
+            # cost a third of a core under `seqrank demo`; a page that opens renders on request.
             self.clips.prefetch(query.left)
             self.clips.prefetch(query.right)
         self.board.update(query, message)

@@ -25,6 +25,7 @@ import logging
 import re
 import socket
 import threading
+import time
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -58,6 +59,8 @@ class ConsoleBackend(Protocol):
     config: ConsoleConfig
     board: QueryBoard
     clips: ClipStore
+    page_seen_at: float | None
+    """time.monotonic() of the last /api/query (set here: a page is open)."""
 
     def submit(self, query_id: int, label: int, source: str) -> AnswerResult:
         """SubmitPreference; raises ConsoleUnavailable when the preference node does not answer."""
@@ -212,6 +215,7 @@ class _Handler(BaseHTTPRequestHandler):
             elif url.path == "/favicon.ico":
                 self._send(204, b"", "image/x-icon", "max-age=86400")
             elif url.path == "/api/query":
+                self.server.backend.page_seen_at = time.monotonic()
                 self._query(parse_qs(url.query))
             elif url.path == "/api/status":
                 self._json(200, self._status())

@@ -51,6 +51,11 @@ class PreferenceNodeConfig:
     """Folder of durable state ('' = $SEQRANK_DATA_DIR, else $XDG_DATA_HOME/seqrank, i.e.
     ~/.local/share/seqrank). Every accepted answer is stored in <data_dir>/preference/labels.sqlite
     before it is acknowledged, and the node resumes from that file when it starts."""
+    reward_model_in: str = ""
+    """A `seqrank train` checkpoint whose reward model is the first one here (a warm start for
+    fine-tuning: published as v1 at once, and each session continues it); '' = a fresh reward
+    model, as the paper's fine-tuning does. Used only while the label store holds no trained
+    model (a resumed run keeps its own)."""
 
     def __post_init__(self) -> None:
         if not 0 < self.obs_dim <= 1000:
@@ -99,10 +104,17 @@ class PreferenceNode(Node):
         self._answer_pub = self.create_publisher(Preference, names.ANSWERS, 100)
         self._model_pub = self.create_publisher(RewardModel, names.REWARD_MODEL, LATCHED)
         try:  # trains in a worker thread, so the services answer while it trains
+            warm = None
+            if self.config.reward_model_in:
+                from seqrank_core.training import init_reward_model
+
+                warm = init_reward_model(self.config.reward_model_in)
             self.service = PreferenceService(self.config.obs_dim, self.config.n_actions, collector_cfg,
                                              np.random.default_rng(self.config.seed), store_path,
-                                             background=True, listener=self)
-        except LabelStoreError as exc:
+                                             background=True, listener=self, warm_model=warm)
+            if self.service.warm_started:
+                self.get_logger().info(f"reward model v1 warm-started from {self.config.reward_model_in}")
+        except (LabelStoreError, ValueError, OSError) as exc:
             self.get_logger().fatal(str(exc))
             raise SystemExit(f"preference node: {exc}") from exc
         self.method = collector_cfg.method

@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from seqrank_core.teachers import TEACHERS, RecentReturns, TeacherConfig, make_teacher
@@ -33,7 +34,10 @@ class TeacherNodeConfig:
     teacher: str = "oracle"
     """B-Pref teacher preset: oracle, stochastic, mistake, skip, equal or myopic."""
     period: float = 0.05
-    """Seconds between attempts to fetch and answer a query (node clock)."""
+    """Wall seconds between attempts to fetch a query while none is pending (after each accepted
+    answer the next query is fetched at once). Wall, not node, clock: under a sim far faster
+    than real time a node-clock timer fired on every /clock message, up to 100 GetQuery calls a
+    wall second that kept the preference node busy."""
     seed: int = 0
     """Seed of the teacher's randomness."""
     max_episode_steps: int = 50
@@ -76,7 +80,7 @@ class TeacherNode(Node):
         self._in_flight = False
         #: (client, future, wall time sent) of the request in flight, to give it up on a timeout
         self._request: tuple | None = None
-        self.create_timer(self.config.period, self._tick)
+        self.create_timer(self.config.period, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         Diagnostics(self, self._diagnostics)
         self.get_logger().info(f"teacher {self.config.teacher} ready: {self.teacher.config}")
 
@@ -153,6 +157,8 @@ class TeacherNode(Node):
         self._counts["answered" if res.accepted else "refused"] += 1
         if not res.accepted:
             self.get_logger().warning(f"answer refused: {res.message}")
+            return
+        self._tick()  # a session's next query is usually there already: no wait for the timer
 
     def _diagnostics(self):
         return DiagnosticStatus.OK, f"teacher {self.config.teacher}", {
