@@ -43,7 +43,7 @@ DESCRIPTION = (
 )
 
 #: Whether the demo warm-starts the reward model (measured: docs/training.md, "The demo").
-WARM_START_DEFAULT = False
+WARM_START_DEFAULT = True
 
 #: The fine-tuning schedule of the demo (node parameters; `seqrank up --set` takes the same).
 FINETUNE_SETS = (

@@ -22,6 +22,8 @@ DESCRIPTION = (
     "(DDS discovery and UDP on localhost) unless --network opens them to other hosts."
 )
 ROOT = Path(__file__).resolve().parents[1]
+#: The sim's cap on state messages per wall second under `seqrank up` (SimNodeConfig.max_publish_rate).
+SUITE_MAX_PUBLISH_RATE = 50.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -176,15 +178,24 @@ def _apply_set(overrides: dict, item: str) -> None:
         raise ValueError(f"--set {item!r}: the value is not YAML ({exc})") from None
     if isinstance(parsed, (dict, list)) or parsed is None:
         raise ValueError(f"--set {item!r}: the value must be a number, a bool or a string")
-    from seqrank_ros.registry import PARAMETERS, parameter_names
+    from seqrank_ros.registry import PARAMETERS, parameter_types
 
     if node not in PARAMETERS:
         raise ValueError(f"--set {item!r}: no node {node!r}; nodes: {', '.join(PARAMETERS)}")
-    known = parameter_names(node)
+    known = parameter_types(node)
     if param not in known:
         close = __import__("difflib").get_close_matches(param, sorted(known), n=3)
         raise ValueError(f"--set {item!r}: the {node} node has no parameter {param!r}"
                          + (f" (did you mean {', '.join(close)}?)" if close else ""))
+    # ROS refuses a value of another type than the declared one (the node would die at start):
+    # YAML's `50` for a float parameter becomes 50.0, `123` for a string parameter "123".
+    want = known[param]
+    if want is float and isinstance(parsed, int) and not isinstance(parsed, bool):
+        parsed = float(parsed)
+    elif want is str and not isinstance(parsed, str):
+        parsed = value
+    elif want is tuple or not isinstance(parsed, want) or (want is int and isinstance(parsed, bool)):
+        raise ValueError(f"--set {item!r}: {node}.{param} takes a {getattr(want, '__name__', want)}")
     overrides.setdefault(node, {"ros__parameters": {}}).setdefault("ros__parameters", {})[param] = parsed
 
 
@@ -240,7 +251,10 @@ def run(args: argparse.Namespace) -> int:
     bag_dir = ROOT / "bags" / name
     data_dir = run_data_dir(args.data_dir, run_dir)
     overrides = {
-        "sim": {"ros__parameters": {"real_time_factor": float(args.real_time_factor)}},
+        # The whole suite shares 2 cores: half the node's default publish cap doubled its push
+        # rate here (SimNodeConfig.max_publish_rate); --set sim.max_publish_rate changes it.
+        "sim": {"ros__parameters": {"real_time_factor": float(args.real_time_factor),
+                                    "max_publish_rate": SUITE_MAX_PUBLISH_RATE}},
         "teacher": {"ros__parameters": {"teacher": args.teacher}},
         "recorder": {"ros__parameters": {"output": str(bag_dir)}},
         "policy": {"ros__parameters": {"checkpoint_out": str(run_dir / "policy.ckpt")}},

@@ -268,11 +268,16 @@ def test_seqrank_up_set_takes_node_parameters_and_refuses_unknown_ones(tmp_path)
 
     sets: dict = {}
     for item in ("policy.dqn.start_epsilon=0.3", "policy.checkpoint_in=runs/x/checkpoint.pt",
-                 "preference.session_interval=100", "console.port=9000"):
+                 "preference.session_interval=100", "console.port=9000", "sim.max_publish_rate=50",
+                 "console.token=123"):
         up._apply_set(sets, item)
+    # Each value has its parameter's declared type (a float 50.0, a string "123"): rclpy refuses
+    # another, and the node would die at its start.
     assert sets == {"policy": {"ros__parameters": {"dqn.start_epsilon": 0.3, "checkpoint_in": "runs/x/checkpoint.pt"}},
                     "preference": {"ros__parameters": {"session_interval": 100}},
-                    "console": {"ros__parameters": {"port": 9000}}}
+                    "console": {"ros__parameters": {"port": 9000, "token": "123"}},
+                    "sim": {"ros__parameters": {"max_publish_rate": 50.0}}}
+    assert type(sets["sim"]["ros__parameters"]["max_publish_rate"]) is float
     from seqrank_ros.launcher import build_params
 
     user = tmp_path / "mine.yaml"
@@ -281,7 +286,8 @@ def test_seqrank_up_set_takes_node_parameters_and_refuses_unknown_ones(tmp_path)
     assert (merged["session_interval"], merged["feedback_start"]) == (100, 3)
     for bad, why in (("policy.dqn.strat_epsilon=0.3", "did you mean dqn.start_epsilon"),
                      ("polcy.seed=1", "no node 'polcy'"), ("policy.seed", "NODE.PARAM=VALUE"),
-                     ("policy.seed=[1, 2]", "a number, a bool or a string")):
+                     ("policy.seed=[1, 2]", "a number, a bool or a string"),
+                     ("policy.seed=1.5", "policy.seed takes a int"), ("sim.real_time_factor=yes", "takes a float")):
         with pytest.raises(ValueError, match=re.escape(why)):
             up._apply_set({}, bad)
         proc = subprocess.run([sys.executable, "-m", "seqrank_cli.main", "up", "--nodes", "teacher",

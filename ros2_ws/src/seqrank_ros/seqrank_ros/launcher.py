@@ -61,6 +61,11 @@ def build_params(profile: str, method: str, user_file: str | None, sim_time: boo
     params = _merge(params, {
         "/**": {"ros__parameters": {"use_sim_time": sim_time}},
         "sim": {"ros__parameters": {"profile": profile, "use_sim_time": False}},
+        # Nothing of theirs runs on the node clock (their timers are wall-clock, they stamp
+        # nothing): off sim time they skip the /clock subscription, whose 100 messages a wall
+        # second under a fast sim cost each of them a tenth to a third of a core in rclpy.
+        "teacher": {"ros__parameters": {"use_sim_time": False}},
+        "console": {"ros__parameters": {"use_sim_time": False}},
         "preference": {"ros__parameters": {"method": method}},
     })
     if sim_time:

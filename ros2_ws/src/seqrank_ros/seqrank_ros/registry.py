@@ -53,15 +53,21 @@ def console_scripts() -> list[str]:
     return [f"{script} = {module}:main" for module, script in NODES.values()]
 
 
-def parameter_names(node: str) -> set[str]:
+def parameter_types(node: str) -> dict[str, type]:
     """Every ROS parameter ``node`` declares (its configs' fields with their prefixes, and
-    rclpy's ``use_sim_time``); imports the config classes. KeyError for an unknown node."""
+    rclpy's ``use_sim_time``) and its Python type (bool, int, float, str or tuple); imports the
+    config classes. KeyError for an unknown node."""
     import importlib
 
     from seqrank_core.config import config_fields
 
-    names = set(COMMON_PARAMETERS)
+    types: dict[str, type] = {name: bool for name in COMMON_PARAMETERS}
     for ref, prefix in PARAMETERS[node]:
         module, cls = ref.split(":")
-        names.update(prefix + f.name for f in config_fields(getattr(importlib.import_module(module), cls)))
-    return names
+        types.update({prefix + f.name: f.type for f in config_fields(getattr(importlib.import_module(module), cls))})
+    return types
+
+
+def parameter_names(node: str) -> set[str]:
+    """The names of :func:`parameter_types`."""
+    return set(parameter_types(node))

@@ -52,7 +52,12 @@ class SimNodeConfig:
     """Rate of /block_pose, /target_pose and /sim/block_pose_true in Hz of the node's clock (a camera's rate)."""
     max_publish_rate: float = 100.0
     """Cap on /clock and state messages per wall second when running faster than real time
-    (real_time_factor 0 or > 1); at real time or slower every message goes out at its rate."""
+    (real_time_factor 0 or > 1); at real time or slower every message goes out at its rate.
+    Every subscriber pays for each message in rclpy's executor (the /clock alone, in every node
+    on sim time), so the best cap depends on how many nodes share the cores: sim, motion and
+    policy alone push fastest at 100 (8.0 pushes/s against 5.3 at 50, 2 cores), the whole suite
+    of `seqrank up` at 50, which it sets (100 s of the demo's fine-tuning: 427 pushes at 100,
+    443 at 70, 916 and 936 at 50, 432 at 25, where the waits for a fresh state dominate)."""
     seed: int = 0
     """Seed of the first spawn and of the observation noise."""
     frame_id: str = "base"
