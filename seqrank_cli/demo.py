@@ -173,7 +173,17 @@ def run(args: argparse.Namespace) -> int:
     url = f"http://127.0.0.1:{args.port}/?token={token}"
     sets = [*FINETUNE_SETS, f"policy.checkpoint_in={checkpoint.resolve()}",
             f"console.token={token}", f"console.port={args.port}"]
-    if args.warm_start:
+    warm = args.warm_start
+    if warm:
+        from seqrank_core.training import init_reward_model
+
+        try:
+            init_reward_model(checkpoint)
+        except (ValueError, OSError) as exc:  # e.g. a true-reward run's checkpoint
+            print(f"[demo]     no reward model to warm-start from ({exc}); fine-tuning starts from a fresh one",
+                  flush=True)
+            warm = False
+    if warm:
         sets += [item.format(checkpoint=checkpoint.resolve()) for item in WARM_START_SETS]
     up_argv = ["--duration", str(args.duration), "--method", args.method, "--profile", args.profile,
                "--name", name, "--status-period", "10", "--nodes", ",".join(nodes)]
@@ -207,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
     first_push = _first_push_s(run_dir)
     result = {
         "run": name, "profile": args.profile, "method": args.method, "teacher": args.teacher,
-        "checkpoint": str(checkpoint), "warm_start": args.warm_start, "episodes": args.episodes,
+        "checkpoint": str(checkpoint), "warm_start": warm, "episodes": args.episodes,
         "seed": args.seed,
         "zero_shot": zero, "fine_tuned": after,
         "fine_tuning_pushes": summary_up.get("steps"), "fine_tuning_episodes": summary_up.get("episodes"),
