@@ -251,8 +251,8 @@ def run(args: argparse.Namespace) -> int:
     bag_dir = ROOT / "bags" / name
     data_dir = run_data_dir(args.data_dir, run_dir)
     overrides = {
-        # The whole suite shares 2 cores: half the node's default publish cap doubled its push
-        # rate here (SimNodeConfig.max_publish_rate); --set sim.max_publish_rate changes it.
+        # The whole suite shares 2 cores: half the node's default publish cap gave it 11 % more
+        # pushes here (SimNodeConfig.max_publish_rate); --set sim.max_publish_rate changes it.
         "sim": {"ros__parameters": {"real_time_factor": float(args.real_time_factor),
                                     "max_publish_rate": SUITE_MAX_PUBLISH_RATE}},
         "teacher": {"ros__parameters": {"teacher": args.teacher}},

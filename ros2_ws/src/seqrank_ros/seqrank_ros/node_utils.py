@@ -12,11 +12,46 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.clock import Clock, ClockType
+from rclpy.action import ActionClient
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 #: Exceptions that escaped a callback of this process's node: [count, last one] (see run_node).
 CALLBACK_ERRORS: list = [0, ""]
+
+class RaceFreeActionClient(ActionClient):
+    """rclpy's ActionClient without its send/receive race (ros2/rclpy#1123; fixed upstream by
+    a lock in #1308, later than the rclpy here).
+
+    ``send_goal_async`` sends the request and only then records its sequence number. An executor
+    thread that takes the response in between finds no such request, logs "Ignoring unexpected
+    goal response" and drops it: the goal's future never completes. The policy node sends goals
+    from its own thread, so under `seqrank up` at 9 pushes/s this cost two episodes in 100 s, 10 s
+    each. Here sending and recording happen under one lock, and handling a response takes it too.
+    The same holds for result and cancel requests."""
+
+    def __init__(self, *args, **kwargs) -> None:  # noqa: ANN002, ANN003
+        import threading
+
+        self._race_lock = threading.RLock()
+        super().__init__(*args, **kwargs)
+
+    def send_goal_async(self, *args, **kwargs):  # noqa: ANN002, ANN003, ANN201
+        with self._race_lock:
+            return super().send_goal_async(*args, **kwargs)
+
+    def _get_result_async(self, goal_handle):  # noqa: ANN001, ANN201
+        with self._race_lock:
+            return super()._get_result_async(goal_handle)
+
+    def _cancel_goal_async(self, goal_handle):  # noqa: ANN001, ANN201
+        with self._race_lock:
+            return super()._cancel_goal_async(goal_handle)
+
+    async def execute(self, taken_data):  # noqa: ANN001, ANN201
+        with self._race_lock:
+            return await super().execute(taken_data)
+
 
 #: Reliable + transient local, depth 1: what ROS calls a latched topic.
 LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,

@@ -90,6 +90,7 @@ class MotionNode(Node):
         self._lock = threading.Lock()
         self._q: np.ndarray | None = None
         self._q_stamp = -math.inf  # node-clock stamp of the joints in _q
+        self._q_count = 0  # joint states taken so far (_state: one taken after the goal came)
         self._block: PoseStamped | None = None
         self._speed_scaling = 100.0
         self._busy = False
@@ -123,6 +124,7 @@ class MotionNode(Node):
             with self._lock:
                 self._q = q
                 self._q_stamp = time_to_sec(msg.header.stamp)
+                self._q_count += 1
 
     def _on_block(self, msg: PoseStamped) -> None:
         try:
@@ -158,17 +160,25 @@ class MotionNode(Node):
             self._busy = True
         return GoalResponse.ACCEPT
 
-    def _state(self, after: float) -> tuple[np.ndarray, PoseStamped] | None:
+    def _state(self, after: float, joints_after: int | None = None) -> tuple[np.ndarray, PoseStamped] | None:
         """Joints and a /block_pose both stamped at or after node time ``after``: a push is
         planned from a view of the block taken once the goal came, never from one before a reset
         or before the operator placed the block (the policy's observations follow the same rule),
         and from the arm where it is now, not from joints received before a reset (which puts
-        the sim's arm home at once)."""
+        the sim's arm home at once).
+
+        With ``joints_after`` (the joint-state count when the goal came) the joints must also be
+        taken after that: this node's clock can lag the arm's (a busy machine, a sim far faster
+        than real time), so a joint state stamped after this node's "now" could still be one from
+        before an episode's reset. Planned from it, the push was refused by the controller (0.8 %
+        of the pushes under `seqrank up` with the sim publishing 50 states a wall second), and each
+        refusal then waited out the push's timeout."""
         deadline = time.monotonic() + self.config.state_timeout
         while time.monotonic() < deadline:
             with self._lock:
                 if (self._q is not None and self._block is not None and self._q_stamp >= after
-                        and time_to_sec(self._block.header.stamp) >= after):
+                        and time_to_sec(self._block.header.stamp) >= after
+                        and (joints_after is None or self._q_count > joints_after)):
                     return self._q.copy(), self._block
             time.sleep(0.005)
         return None
@@ -191,7 +201,9 @@ class MotionNode(Node):
         feedback = Push.Feedback(phase="planning", progress=0.0)
         handle.publish_feedback(feedback)
         asked_at = self.get_clock().now().nanoseconds * 1e-9
-        state = self._state(asked_at)
+        with self._lock:
+            joints_seen = self._q_count
+        state = self._state(asked_at, joints_seen)
         if state is None:
             handle.abort()
             with self._lock:

@@ -28,7 +28,6 @@ from dataclasses import dataclass
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rclpy.action import ActionClient
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -45,7 +44,7 @@ from seqrank_interfaces.msg import EpisodeSummary, RewardModel, Transition
 from seqrank_interfaces.srv import ResetEpisode
 from seqrank_ros.conversions import joint_positions_by_name, time_to_sec, transition_to_msg, yaw_of
 from seqrank_ros import names
-from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node
+from seqrank_ros.node_utils import LATCHED, Diagnostics, RaceFreeActionClient, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_pose, load_reward_model
 
@@ -136,7 +135,7 @@ class PolicyNode(Node):
                                  callback_group=group)
         self._transition_pub = self.create_publisher(Transition, names.TRANSITION, 100)
         self._episode_pub = self.create_publisher(EpisodeSummary, names.EPISODE, 10)
-        self._push = ActionClient(self, Push, names.PUSH_ACTION, callback_group=group)
+        self._push = RaceFreeActionClient(self, Push, names.PUSH_ACTION, callback_group=group)
         self._reset = self.create_client(ResetEpisode, names.RESET_EPISODE, callback_group=group)
         self.create_service(Trigger, names.START_EPISODE, self._on_start_episode, callback_group=group)
         Diagnostics(self, self._diagnostics)
@@ -199,11 +198,12 @@ class PolicyNode(Node):
         afresh), so no pose of the new clock is "after" and none of the old one is fresh, and
         the episode cannot go on; the next one resets the scene."""
         deadline = time.monotonic() + timeout
+        called_at = self._now()  # `after` may be ahead of this node's clock (a reset's stamp)
         while time.monotonic() < deadline and not self._stop.is_set():
             with self._lock:
                 poses = dict(self._poses)
                 went_back, self._clock_went_back = self._clock_went_back, False
-            if went_back or self._now() < after - CLOCK_BACK_S:
+            if went_back or self._now() < called_at - CLOCK_BACK_S:
                 raise RuntimeError("the clock went back (the sim restarted?): episode abandoned")
             if all(k in poses and time_to_sec(poses[k].header.stamp) >= after for k in ("block", "target", "tool")):
                 return poses
@@ -262,22 +262,31 @@ class PolicyNode(Node):
                     self._in_episode = False
                 time.sleep(1.0)
 
-    def _start_episode(self) -> bool:
+    def _start_episode(self) -> float | None:
+        """Start an episode: the node time from which poses show the new scene, or None."""
         if self.config.reset_mode == "operator":
             self.get_logger().info("place the block and call /policy/start_episode")
             while not self._operator_go.wait(0.5):
                 if self._stop.is_set():
                     return False
             self._operator_go.clear()
-            return True
+            return self._now()
         if not self._reset.wait_for_service(timeout_sec=10.0):
             self.get_logger().error("no /sim/reset_episode service")
-            return False
+            return None
         res = self._wait(self._reset.call_async(ResetEpisode.Request(seed=self.config.seed * 100_003 + self.episode)), 30.0)
-        return bool(res and res.success)
+        if not (res and res.success):
+            return None
+        # The reset's own stamp too: this node's clock may lag the sim's, and a pose of the old
+        # scene stamped between the two would pass for fresh; the push after it was then
+        # planned from the arm before the reset and refused by the controller (1.3 % of the
+        # pushes under `seqrank up` at 9 pushes/s). The sim stamps every state after a reset
+        # later than every state before it.
+        return max(self._now(), time_to_sec(res.block_pose.header.stamp))
 
     def _episode(self) -> None:
-        if not self._start_episode():
+        started = self._start_episode()
+        if started is None:
             return
         with self._lock:  # a restart of the sim before this reset is no reason to abandon it
             self._clock_went_back = False
@@ -286,7 +295,7 @@ class PolicyNode(Node):
         except OSError as exc:
             self.get_logger().error(f"{self._episode_mark} not written: {exc}", throttle_duration_sec=60.0)
         self._maybe_relabel()
-        poses = self._fresh_poses(self._now())
+        poses = self._fresh_poses(max(started, self._now()))
         if poses is None:
             raise RuntimeError("no fresh block/target/tool poses after the reset")
         obs, block, target = self._observe(poses)

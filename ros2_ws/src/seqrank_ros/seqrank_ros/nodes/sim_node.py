@@ -54,10 +54,9 @@ class SimNodeConfig:
     """Cap on /clock and state messages per wall second when running faster than real time
     (real_time_factor 0 or > 1); at real time or slower every message goes out at its rate.
     Every subscriber pays for each message in rclpy's executor (the /clock alone, in every node
-    on sim time), so the best cap depends on how many nodes share the cores: sim, motion and
-    policy alone push fastest at 100 (8.0 pushes/s against 5.3 at 50, 2 cores), the whole suite
-    of `seqrank up` at 50, which it sets (100 s of the demo's fine-tuning: 427 pushes at 100,
-    443 at 70, 916 and 936 at 50, 432 at 25, where the waits for a fresh state dominate)."""
+    on sim time), so the best cap depends on how many nodes share the cores: `seqrank up` sets 50
+    for its seven processes (100 s of the demo's fine-tuning on 2 cores: 586 and 558 pushes at
+    50, 516 and 507 at 100; docs/benchmarks.md)."""
     seed: int = 0
     """Seed of the first spawn and of the observation noise."""
     frame_id: str = "base"
@@ -340,7 +339,9 @@ class SimNode(Node):
                         raise ValueError(f"block and target are {gap:.3f} m apart, less than "
                                          f"{self.arm.spawn.min_target_distance} m")
                 rng = int(req.seed) if req.seed >= 0 else None
-                offset = self._clock_offset + self.arm.time
+                # One physics step on: every state stamped after the reset is newer than every
+                # state before it (a state published at the reset's instant showed the old scene).
+                offset = self._clock_offset + self.arm.time + self.arm.timestep
                 self.arm.reset(rng, block_xy=block, target_xy=target)
                 self._clock_offset = offset
                 self._paused_remainder = None
