@@ -52,6 +52,8 @@ def _race(client_class) -> bool:
                 break
             deadline.wait(0.02)
         done = future.done() and future.result().accepted
+        if not future.done():  # the dropped goal: nothing will ever complete it
+            future.cancel()
         client._client_handle = client._client_handle._real
         client.destroy()
         return done
