@@ -268,7 +268,7 @@ class PolicyNode(Node):
             self.get_logger().info("place the block and call /policy/start_episode")
             while not self._operator_go.wait(0.5):
                 if self._stop.is_set():
-                    return False
+                    return None
             self._operator_go.clear()
             return self._now()
         if not self._reset.wait_for_service(timeout_sec=10.0):
@@ -278,10 +278,10 @@ class PolicyNode(Node):
         if not (res and res.success):
             return None
         # The reset's own stamp too: this node's clock may lag the sim's, and a pose of the old
-        # scene stamped between the two would pass for fresh; the push after it was then
-        # planned from the arm before the reset and refused by the controller (1.3 % of the
-        # pushes under `seqrank up` at 9 pushes/s). The sim stamps every state after a reset
-        # later than every state before it.
+        # scene stamped between the two would pass for fresh, and the push after it was
+        # planned from the arm before the reset and refused by the controller (about 1 % of the
+        # pushes under `seqrank up`). The sim stamps every state after a reset later than every
+        # state before it.
         return max(self._now(), time_to_sec(res.block_pose.header.stamp))
 
     def _episode(self) -> None:
