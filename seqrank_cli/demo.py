@@ -81,23 +81,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the paper re-initialises it)")
 
 
-def evaluate(checkpoint: str | Path, profile: str, episodes: int, seed: int) -> dict:
-    """Greedy success, true return and length of ``checkpoint`` on ``profile`` (`seqrank eval`)."""
-    import torch
-
-    from seqrank_core.dqn import DQNAgent
-    from seqrank_core.training import evaluate as run_episodes
-    from sim import make_env
-
-    torch.set_num_threads(1)
-    agent = DQNAgent.from_checkpoint(checkpoint)
-    env = make_env(profile, seed=seed)
-    try:
-        return run_episodes(agent, env, episodes, seed)
-    finally:
-        env.close()
-
-
 def write_curve(path: Path, episodes: list[dict], zero_shot: float, fine_tuned: float | None,
                 profile: str, window: int = 10) -> None:
     """Training episodes' success (a moving average over ``window``) against pushes, with the
@@ -131,6 +114,7 @@ def write_curve(path: Path, episodes: list[dict], zero_shot: float, fine_tuned: 
 
 def run(args: argparse.Namespace) -> int:
     from seqrank_cli import up
+    from seqrank_cli.eval import evaluate_checkpoint
 
     if args.episodes < 1 or args.duration <= 0:
         print("seqrank demo: --episodes must be >= 1 and --duration > 0", file=sys.stderr)
@@ -211,10 +195,10 @@ def run(args: argparse.Namespace) -> int:
     after = None
     if tuned_ckpt.is_file():
         print(f"[demo] 3/3 fine-tuned policy on {args.profile}, the same {args.episodes} start states ...", flush=True)
-        after = evaluate(tuned_ckpt, args.profile, args.episodes, args.seed)
+        after = evaluate_checkpoint(tuned_ckpt, args.profile, args.episodes, args.seed)
     png = run_dir / "learning_curve.png"
     write_curve(png, episodes, zero["success_rate"], after["success_rate"] if after else None, args.profile)
-    first_push = _first_push_s(run_dir)
+    first_push = summary_up.get("first_push_s")
     result = {
         "run": name, "profile": args.profile, "method": args.method, "teacher": args.teacher,
         "checkpoint": str(checkpoint), "warm_start": warm, "episodes": args.episodes,
@@ -248,12 +232,3 @@ def _read_episodes(path: Path) -> list[dict]:
     if not path.is_file():
         return []
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
-def _first_push_s(run_dir: Path) -> float | None:
-    """Seconds from the suite's start to the first push, from the launcher's status file."""
-    status = run_dir / "summary.json"
-    try:
-        return json.loads(status.read_text()).get("first_push_s")
-    except (OSError, ValueError):
-        return None

@@ -33,10 +33,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.episodes < 1:
-        print(f"seqrank eval: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
-        return 2
+def evaluate_checkpoint(checkpoint, profile: str, episodes: int, seed: int) -> dict:
+    """Greedy success rate, mean true return and mean length of the DQN in ``checkpoint`` on
+    ``profile``, episode i from ``reset(seed=seed + i)`` (what `seqrank eval` prints, and what
+    `seqrank demo` runs before and after fine-tuning).
+
+    Raises:
+        FileNotFoundError: no file at ``checkpoint``.
+        ValueError, KeyError, RuntimeError, TypeError: not a usable policy checkpoint or profile,
+            or a policy whose observation or action size is not the env's (ValueError).
+    """
     import torch
 
     from seqrank_core.dqn import DQNAgent
@@ -44,9 +50,24 @@ def run(args: argparse.Namespace) -> int:
     from sim import get_profile, make_env
 
     torch.set_num_threads(1)
+    get_profile(profile)
+    agent = DQNAgent.from_checkpoint(checkpoint)
+    env = make_env(profile, seed=seed)
     try:
-        get_profile(args.profile)
-        agent = DQNAgent.from_checkpoint(args.checkpoint)
+        if (agent.obs_dim, agent.n_actions) != (env.observation_space.shape[0], env.action_space.n):
+            raise ValueError(f"the checkpoint's policy has obs_dim {agent.obs_dim}, {agent.n_actions} "
+                             f"actions; the env has {env.observation_space.shape[0]}, {env.action_space.n}")
+        return evaluate(agent, env, episodes, seed)
+    finally:
+        env.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.episodes < 1:
+        print(f"seqrank eval: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
+        return 2
+    try:
+        result = evaluate_checkpoint(args.checkpoint, args.profile, args.episodes, args.seed)
     except FileNotFoundError:
         print(f"seqrank eval: no checkpoint at {args.checkpoint}", file=sys.stderr)
         return 1
@@ -54,15 +75,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"seqrank eval: {args.checkpoint}: not a usable policy checkpoint or profile ({exc})",
               file=sys.stderr)
         return 1
-    env = make_env(args.profile, seed=args.seed)
-    if (agent.obs_dim, agent.n_actions) != (env.observation_space.shape[0], env.action_space.n):
-        print(f"seqrank eval: the checkpoint's policy has obs_dim {agent.obs_dim}, {agent.n_actions} "
-              f"actions; the env has {env.observation_space.shape[0]}, {env.action_space.n}", file=sys.stderr)
-        return 1
-    try:
-        result = evaluate(agent, env, args.episodes, args.seed)
-    finally:
-        env.close()
     out = {"checkpoint": str(args.checkpoint), "profile": args.profile, "episodes": args.episodes,
            "seed": args.seed, **result}
     if args.json:

@@ -23,8 +23,10 @@ def test_the_shipped_policy_loads_and_reaches_its_stated_success() -> None:
     short of solving `real`, or the demo would have nothing to fine-tune."""
     assert demo.DEMO_CHECKPOINT.is_file()
     assert demo.DEMO_CHECKPOINT.stat().st_size < 4 * 2**20  # small enough to ship
-    nominal = demo.evaluate(demo.DEMO_CHECKPOINT, "nominal", 10, 1_000_000)
-    real = demo.evaluate(demo.DEMO_CHECKPOINT, "real", 10, 1_000_000)
+    from seqrank_cli.eval import evaluate_checkpoint
+
+    nominal = evaluate_checkpoint(demo.DEMO_CHECKPOINT, "nominal", 10, 1_000_000)
+    real = evaluate_checkpoint(demo.DEMO_CHECKPOINT, "real", 10, 1_000_000)
     assert nominal["success_rate"] == pytest.approx(0.30, abs=0.1)
     assert real["success_rate"] == pytest.approx(0.60, abs=0.1)
     assert real["success_rate"] <= 0.8
