@@ -19,6 +19,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 #: Exceptions that escaped a callback of this process's node: [count, last one] (see run_node).
 CALLBACK_ERRORS: list = [0, ""]
 
+
 class RaceFreeActionClient(ActionClient):
     """rclpy's ActionClient without its send/receive race (ros2/rclpy#1123; fixed upstream by
     a lock in #1308, later than the rclpy here).
@@ -26,7 +27,7 @@ class RaceFreeActionClient(ActionClient):
     ``send_goal_async`` sends the request and only then records its sequence number. An executor
     thread that takes the response in between finds no such request, logs "Ignoring unexpected
     goal response" and drops it: the goal's future never completes. The policy node sends goals
-    from its own thread, so under `seqrank up` at 9 pushes/s this cost two episodes in 100 s, 10 s
+    from its own thread, so under `seqrank up` this cost two episodes in one 100 s run, 10 s
     each. Here sending and recording happen under one lock, and handling a response takes it too.
     The same holds for result and cancel requests."""
 
@@ -77,6 +78,13 @@ def stream_qos(rate_hz: float, cover_s: float = STREAM_COVER_S) -> QoSProfile:
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
+def create_wall_timer(node: Node, period: float, callback: Callable[[], None]):
+    """A timer of ``node`` on the steady (wall) clock, also under ``use_sim_time``: a timer on
+    the node clock fires on every /clock message of a sim running far faster than real time
+    (up to the sim's publish cap, 50 to 100 a wall second), and never while no /clock comes."""
+    return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 class Diagnostics:
     """Publishes one DiagnosticStatus on /diagnostics at 1 Hz (wall clock).
 
@@ -90,7 +98,7 @@ class Diagnostics:
         self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # 1 Hz of wall time even under use_sim_time: a sim running 50x faster than real time
         # must not flood /diagnostics (the node clock still stamps the messages).
-        self._timer = node.create_timer(period, self._publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._timer = create_wall_timer(node, period, self._publish)
 
     def _publish(self) -> None:
         try:

@@ -18,12 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from seqrank_ros.bags.bag_ros import message_class, message_definition, qos_from_offers, qos_to_dict
 from seqrank_ros.bags.bagfile import BagTopic, BagWriter, BagWriterConfig
-from seqrank_ros.node_utils import Diagnostics, run_node
+from seqrank_ros.node_utils import Diagnostics, create_wall_timer, run_node
 from seqrank_ros.params import declare_config
 
 
@@ -124,10 +123,9 @@ class RecorderNode(Node):
         # or paused) they never fired, so no new topic was picked up. (Messages are still
         # stamped with the node clock, i.e. sim time under use_sim_time, as
         # `ros2 bag record --use-sim-time`.)
-        wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(self.config.scan_period_s, self._scan, clock=wall)
+        create_wall_timer(self, self.config.scan_period_s, self._scan)
         if self.config.flush_interval_s > 0:  # also when no message arrives to trigger it
-            self.create_timer(self.config.flush_interval_s, self._flush, clock=wall)
+            create_wall_timer(self, self.config.flush_interval_s, self._flush)
         Diagnostics(self, self._diagnostics)
         self.get_logger().info(f"recording to {out}")
 

@@ -18,7 +18,6 @@ import time
 from collections import deque
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from seqrank_interfaces.msg import Query
@@ -26,7 +25,7 @@ from seqrank_interfaces.srv import GetQuery, GetStatus, SubmitPreference
 from seqrank_ros.console.console_clips import ClipStore
 from seqrank_ros.console.console_model import AnswerResult, ConsoleConfig, ConsoleQuery, ConsoleUnavailable, QueryBoard
 from seqrank_ros import names
-from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node
+from seqrank_ros.node_utils import LATCHED, Diagnostics, create_wall_timer, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_shown_query
 
@@ -69,7 +68,7 @@ class ConsoleNode(Node):
         self._counts = {"queries_shown": 0, "queries_dropped": 0}
         # Wall clock: on the node clock, under a sim far faster than real time, the poll fired
         # on every /clock message (two service calls each, up to 100 times a wall second).
-        self.create_timer(self.config.poll_period, self._poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        create_wall_timer(self, self.config.poll_period, self._poll)
         Diagnostics(self, lambda: (DiagnosticStatus.OK, "console", dict(self._counts)))
         self.server = None
         #: time.monotonic() of the last /api/query request of a page (None: no page yet).

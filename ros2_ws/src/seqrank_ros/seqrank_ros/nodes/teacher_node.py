@@ -14,7 +14,6 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from seqrank_core.teachers import TEACHERS, RecentReturns, TeacherConfig, make_teacher
@@ -22,7 +21,7 @@ from seqrank_interfaces.msg import EpisodeSummary
 from seqrank_interfaces.srv import GetQuery, SubmitPreference
 from seqrank_ros.conversions import segment_from_msg
 from seqrank_ros import names
-from seqrank_ros.node_utils import Diagnostics, run_node
+from seqrank_ros.node_utils import Diagnostics, create_wall_timer, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_episode_summary
 
@@ -80,7 +79,7 @@ class TeacherNode(Node):
         self._in_flight = False
         #: (client, future, wall time sent) of the request in flight, to give it up on a timeout
         self._request: tuple | None = None
-        self.create_timer(self.config.period, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        create_wall_timer(self, self.config.period, self._tick)
         Diagnostics(self, self._diagnostics)
         self.get_logger().info(f"teacher {self.config.teacher} ready: {self.teacher.config}")
 
