@@ -166,6 +166,8 @@ def _use_network_here(env: dict[str, str]) -> None:
 
 def _apply_set(overrides: dict, item: str) -> None:
     """``NODE.PARAM=VALUE`` into ``overrides`` (VALUE parsed as YAML); ValueError when malformed."""
+    import difflib
+
     import yaml
 
     key, sep, value = item.partition("=")
@@ -184,7 +186,7 @@ def _apply_set(overrides: dict, item: str) -> None:
         raise ValueError(f"--set {item!r}: no node {node!r}; nodes: {', '.join(PARAMETERS)}")
     known = parameter_types(node)
     if param not in known:
-        close = __import__("difflib").get_close_matches(param, sorted(known), n=3)
+        close = difflib.get_close_matches(param, sorted(known), n=3)
         raise ValueError(f"--set {item!r}: the {node} node has no parameter {param!r}"
                          + (f" (did you mean {', '.join(close)}?)" if close else ""))
     # ROS refuses a value of another type than the declared one (the node would die at start):

@@ -87,7 +87,8 @@ class TrainConfig:
     out_dir: str = "runs/train"
     """Directory for checkpoints, metrics.json and learning_curve.png."""
     init: str | None = None
-    """Checkpoint to fine-tune from: loads the DQN weights; the reward model starts afresh."""
+    """Checkpoint to fine-tune from: loads the DQN weights; the reward model starts afresh (see
+    ``init_reward_model``)."""
     init_replay: bool = False
     """With ``init``, also load the checkpoint's replay (off: it holds another profile's dynamics)."""
     init_reward_model: bool = False
@@ -681,7 +682,8 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
         service = teacher = None
         returns = RecentReturns(10)
         if learned:
-            # A new collector means a freshly initialised reward model, also when fine-tuning (paper).
+            # A new collector means a freshly initialised reward model, also when fine-tuning
+            # (paper), unless init_reward_model warm-starts it from the checkpoint's.
             # In memory: a run's answers live in its checkpoint, not in a label store.
             warm = None
             if config.init and config.init_reward_model:

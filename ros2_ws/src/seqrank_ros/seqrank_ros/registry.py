@@ -66,8 +66,3 @@ def parameter_types(node: str) -> dict[str, type]:
         module, cls = ref.split(":")
         types.update({prefix + f.name: f.type for f in config_fields(getattr(importlib.import_module(module), cls))})
     return types
-
-
-def parameter_names(node: str) -> set[str]:
-    """The names of :func:`parameter_types`."""
-    return set(parameter_types(node))
