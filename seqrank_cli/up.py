@@ -36,6 +36,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "`seqrank train` does (on real: 5.5 cm block, 7 cm pushes)")
     parser.add_argument("--method", choices=("root", "sequential", "pairwise", "insertion"), default="root",
                         help="comparison method of the preference node (default: root)")
+    parser.add_argument("--arms", type=int, default=1, metavar="K",
+                        help="arms to run (default 1): K > 1 starts a sim and a motion node per arm "
+                             "under /arm0 .. /arm<K-1>, as K UR drivers under namespaces would be; one "
+                             "policy acts on all of them and one preference service pools their segments")
+    parser.add_argument("--local-arms", default=None, metavar="K,K...",
+                        help="with --arms: start only these arms' sim and motion nodes on this host "
+                             "(default: all); the others run on their own hosts (README: Several arms)")
     parser.add_argument("--teacher", default="oracle",
                         help="scripted teacher preset: oracle, stochastic, mistake, skip, equal, myopic")
     parser.add_argument("--params", default=None, metavar="FILE",
@@ -245,6 +252,17 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"seqrank up: {exc}", file=sys.stderr)
         return 2
+    if args.arms < 1:
+        print(f"seqrank up: --arms must be >= 1, got {args.arms}", file=sys.stderr)
+        return 2
+    try:
+        local_arms = [int(k) for k in args.local_arms.split(",")] if args.local_arms else None
+    except ValueError:
+        print(f"seqrank up: --local-arms takes arm numbers like 0,1; got {args.local_arms!r}", file=sys.stderr)
+        return 2
+    if local_arms is not None and (not local_arms or any(not 0 <= k < args.arms for k in local_arms)):
+        print(f"seqrank up: --local-arms {args.local_arms}: arms are 0..{args.arms - 1}", file=sys.stderr)
+        return 2
     nodes = [n.strip() for n in args.nodes.split(",") if n.strip()] if args.nodes else [
         n for n in DEFAULT_NODES if n in available_nodes()]
     name = args.name or datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -268,11 +286,11 @@ def run(args: argparse.Namespace) -> int:
         overrides.setdefault("preference", {"ros__parameters": {}})["ros__parameters"]["feedback_start"] = int(args.feedback_start)
     try:
         params = build_params(args.profile, args.method, args.params, sim_time="sim" in nodes,
-                              overrides=overrides, sets=sets)
+                              overrides=overrides, sets=sets, arms=args.arms)
         params_file = run_dir / "params.yaml"
         params_file.write_text(yaml.safe_dump(params, sort_keys=False))
         launcher = Launcher(nodes, params_file, run_dir / "logs", env=env, max_restarts=args.max_restarts,
-                            data_dir=data_dir, network=network)
+                            data_dir=data_dir, network=network, arms=args.arms, local_arms=local_arms)
     except (ValueError, OSError, yaml.YAMLError) as exc:
         print(f"seqrank up: {exc}", file=sys.stderr)
         return 2
@@ -281,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     print(f"[up] run {name}: nodes {', '.join(nodes)}; profile {args.profile}, method {args.method}, "
-          f"teacher {args.teacher}")
+          f"teacher {args.teacher}" + (f"; {args.arms} arms (/arm0 .. /arm{args.arms - 1})" if args.arms > 1 else ""))
     print(f"[up] parameters {params_file}, logs {run_dir / 'logs'}" +
           (f", bag {bag_dir}" if "recorder" in nodes else ""))
     print(f"[up] data {data_dir} (resumed from when it holds state)")
@@ -316,7 +334,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"seqrank up: giving up: {launcher.failed}", file=sys.stderr)
         return 1
     print(line)
-    summary = {"run": name, "nodes": nodes, "profile": args.profile, "method": args.method,
+    summary = {"run": name, "nodes": nodes, "arms": args.arms, "profile": args.profile, "method": args.method,
                "network": network.mode, **info,
                "first_push_s": (round(monitor.first_transition_at - started_at, 1)
                                 if monitor.first_transition_at is not None else None),

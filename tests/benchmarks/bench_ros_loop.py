@@ -5,10 +5,14 @@ Prints (and writes as JSON with --json-out):
 - ROS-loop actions/s: sim, motion and policy nodes in their own processes (real DDS, policy on
   the true reward so no teacher is needed), counted from /policy/transition after a warm-up;
 - their ratio;
+- with ``--arms 1 2 ...``: the ROS loop's rate with K arms (``seqrank up --arms K``: K sim + motion
+  pairs under /arm<k>, the one policy acting on all of them), each K in a fresh process, and its
+  ratio to one arm. A push is mostly arm time and DDS waits, so K arms overlap them, up to the cores;
 - latency of one push through /motion/push from a client (median, p99), sim and motion only;
 - CPU per node (utime+stime from /proc over the measured window, as a percentage of one core).
 
-Usage: python tests/benchmarks/bench_ros_loop.py [--seconds 60] [--pushes 40] [--json-out FILE]
+Usage: python tests/benchmarks/bench_ros_loop.py [--seconds 60] [--pushes 40] [--arms 1 2]
+[--rounds 1] [--json-out FILE]
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def ros_loop(seconds: float, warmup: float) -> dict:
+def ros_loop(seconds: float, warmup: float, arms: int = 1) -> dict:
     from tests.ros.suite import Probe, running_nodes
     from seqrank_interfaces.msg import Transition
 
@@ -56,7 +60,7 @@ def ros_loop(seconds: float, warmup: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         params = {"sim": {"ros__parameters": {"real_time_factor": 0.0}},
                   "policy": {"ros__parameters": {"reward_source": "true"}}}
-        with running_nodes(["sim", "motion", "policy"], Path(tmp), params) as launcher:
+        with running_nodes(["sim", "motion", "policy"], Path(tmp), params, arms=arms) as launcher:
             probe = Probe("bench_loop")
             stamps: list[float] = []
             probe.node.create_subscription(Transition, "/policy/transition",
@@ -123,6 +127,9 @@ def main() -> int:
     ap.add_argument("--warmup", type=float, default=10.0)
     ap.add_argument("--pushes", type=int, default=40, help="pushes for the latency figure")
     ap.add_argument("--actions", type=int, default=300, help="in-process actions")
+    ap.add_argument("--arms", type=int, nargs="+", default=[1],
+                    help="arm counts of the ROS loop (seqrank up --arms K), each measured in turn")
+    ap.add_argument("--rounds", type=int, default=1, help="passes over --arms (alternating, for the noise)")
     ap.add_argument("--json-out", default=None)
     ap.add_argument("--phase", choices=("in_process", "loop", "latency"), default=None,
                     help=argparse.SUPPRESS)  # one measurement in a fresh process (one rclpy init each)
@@ -132,23 +139,50 @@ def main() -> int:
     torch.set_num_threads(1)
     if args.phase:
         fn = {"in_process": lambda: {"in_process_actions_per_s": in_process(args.actions)},
-              "loop": lambda: ros_loop(args.seconds, args.warmup),
+              "loop": lambda: ros_loop(args.seconds, args.warmup, args.arms[0]),
               "latency": lambda: push_latency(args.pushes)}[args.phase]
         print("RESULT " + json.dumps(fn()))
         return 0
     import subprocess
 
-    result: dict = {}
-    for phase in ("in_process", "loop", "latency"):
+    if any(k < 1 for k in args.arms) or args.rounds < 1:
+        ap.error("--arms and --rounds must be >= 1")
+
+    def phase_run(phase: str, arms: int = 1) -> dict | None:
         out = subprocess.run([sys.executable, __file__, "--phase", phase, "--seconds", str(args.seconds),
                               "--warmup", str(args.warmup), "--pushes", str(args.pushes),
-                              "--actions", str(args.actions)], capture_output=True, text=True)
+                              "--actions", str(args.actions), "--arms", str(arms)], capture_output=True, text=True)
         line = next((l for l in out.stdout.splitlines() if l.startswith("RESULT ")), None)
         if line is None:
             print(out.stdout[-2000:], out.stderr[-4000:], file=sys.stderr)
+            return None
+        return json.loads(line[7:])
+
+    result: dict = {}
+    by_arms: dict[int, list[float]] = {k: [] for k in args.arms}
+    cpu_by_arms: dict[int, dict] = {}
+    phases = [("in_process", 1)] + [("loop", k) for _ in range(args.rounds) for k in args.arms] + [("latency", 1)]
+    for phase, arms in phases:
+        got = phase_run(phase, arms)
+        if got is None:
             return 1
-        result.update(json.loads(line[7:]))
+        if phase == "loop":
+            by_arms[arms].append(got["ros_actions_per_s"])
+            cpu_by_arms[arms] = got["cpu_percent_of_one_core"]
+            if arms == args.arms[0]:
+                result.update(got)
+        else:
+            result.update(got)
+    result["ros_actions_per_s"] = float(np.median(by_arms[args.arms[0]]))
     result["ratio_ros_over_in_process"] = result["ros_actions_per_s"] / result["in_process_actions_per_s"]
+    if len(args.arms) > 1 or args.arms != [1]:
+        base = float(np.median(by_arms[1])) if by_arms.get(1) else None
+        result["ros_actions_per_s_by_arms"] = {str(k): v for k, v in by_arms.items()}
+        result["ros_actions_per_s_median_by_arms"] = {str(k): float(np.median(v)) for k, v in by_arms.items()}
+        if base:
+            result["speedup_over_one_arm"] = {str(k): float(np.median(v)) / base for k, v in by_arms.items()}
+        result["cpu_percent_of_one_core_by_arms"] = {str(k): v for k, v in cpu_by_arms.items()}
+        result["cores"] = os.cpu_count()
     for k, v in result.items():
         print(f"{k}: {round(v, 3) if isinstance(v, float) else v}")
     if args.json_out:

@@ -12,7 +12,7 @@ Run: ``.venv/bin/python tests/benchmarks/bench_table4.py [--seeds 0 1 2 3 4] [--
    (the sim-to-real gap).
 3. **Fine-tuning**, 3,000 steps on the ``real`` profile with 800 answers from a scripted
    teacher, the reward model re-initialised, the replay fresh (``--init``, no ``--init-replay``):
-   for pairwise, sequential and root, with the ``oracle`` teacher and with B-Pref's
+   for pairwise, sequential, root and insertion (ours), with the ``oracle`` teacher and with B-Pref's
    ``mistake`` teacher (10 % of answers flipped). Feedback comes in sessions of 40 answers every
    100 steps from step 200 (so the 800 answers are spent by step 2,100), exploration restarts at
    epsilon 0.3. The upper bound fine-tunes the true-reward DQN on the true reward.
@@ -42,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from seqrank_cli.bench_jobs import ROOT, Job, run_jobs  # noqa: E402
 from bench_train import jobs_for  # noqa: E402
 
-METHODS = ("pairwise", "sequential", "root")
+METHODS = ("pairwise", "sequential", "root", "insertion")
 TEACHERS = ("oracle", "mistake")
 FINETUNE_ARGS = [
     "--profile", "real", "--feedback-budget", "800", "--feedback-start", "200", "--feedback-interval", "100",

@@ -15,7 +15,8 @@ import yaml
 
 @contextmanager
 def running_nodes(nodes: list[str], tmp_path: Path, params: dict | None = None,
-                  profile: str = "nominal", method: str = "root", data_dir: Path | None = None) -> Iterator:
+                  profile: str = "nominal", method: str = "root", data_dir: Path | None = None,
+                  arms: int = 1) -> Iterator:
     """Start ``nodes`` with the real launcher (one process each); stop them afterwards.
 
     Durable node state (SEQRANK_DATA_DIR) goes to ``data_dir``, by default ``tmp_path/data``:
@@ -26,11 +27,13 @@ def running_nodes(nodes: list[str], tmp_path: Path, params: dict | None = None,
     # Queries from the first transitions (the shipped schedule waits 1,000 steps); a test's own
     # params win.
     early = {"preference": {"ros__parameters": {"feedback_start": 0}}}
-    tree = build_params(profile, method, None, sim_time="sim" in nodes, overrides=_merge(early, params or {}))
+    tree = build_params(profile, method, None, sim_time="sim" in nodes, overrides=_merge(early, params or {}),
+                        arms=arms)
     params_file = tmp_path / "params.yaml"
     params_file.write_text(yaml.safe_dump(tree))
     env = {**os.environ, "SEQRANK_DATA_DIR": str(data_dir or tmp_path / "data")}
-    launcher = Launcher(nodes, params_file, tmp_path / "logs", env=env, max_restarts=0, echo=lambda _m: None)
+    launcher = Launcher(nodes, params_file, tmp_path / "logs", env=env, max_restarts=0, echo=lambda _m: None,
+                        arms=arms)
     launcher.start()
     try:
         yield launcher

@@ -110,12 +110,12 @@ def test_the_policy_node_observes_the_newest_joints_it_received() -> None:
     class Recording(policy_node.PolicyNode):
         seen: list[float]
 
-        def _on_joints(self, msg) -> None:
+        def _on_joints(self, msg, arm) -> None:
             time.sleep(random.random() * 0.003)
-            super()._on_joints(msg)
-            self.seen.append(float(self._q[0]) * 10.0)  # position 0.001 i -> stamp 0.01 i
+            super()._on_joints(msg, arm)
+            self.seen.append(float(arm.q[0]) * 10.0)  # position 0.001 i -> stamp 0.01 i
 
-        def _run(self) -> None:  # no loop: only the subscriptions are under test
+        def _run(self, arm) -> None:  # no loop: only the subscriptions are under test
             return
 
     _check(Recording)

@@ -11,6 +11,10 @@ process. The launcher
   state: the preference node's label store, the policy's checkpoint), so a respawn resumes;
 - gives every node the discovery settings of one ``seqrank_ros.network.Network``: by default
   ``local``, this host only, whatever the environment says (``seqrank up --network`` opens more);
+- with ``arms`` = K > 1 (`seqrank up --arms K`), starts the arm's own nodes (``ARM_NODES``: the sim
+  and the motion node, as a UR driver and its motion node would be) once per arm, in the
+  namespace ``/arm<k>``, each with its own ``/arm<k>/clock``; the policy acts on all K arms and the
+  other nodes run once, off sim time (K sims keep K clocks);
 - shuts down cleanly on Ctrl-C or SIGTERM: SIGINT to every node, SIGKILL after a grace period;
   children also get SIGKILL from the kernel if the launcher itself is killed (PR_SET_PDEATHSIG),
   so no node is ever orphaned.
@@ -18,6 +22,7 @@ process. The launcher
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import importlib.util
 import os
@@ -38,7 +43,13 @@ from seqrank_ros.registry import DEFAULT_NODES, NODES, STOP_GRACE_S, UP_NODES  #
 #: Node name -> module (``python -m``), from the one registry (``seqrank_ros.registry``). All
 #: nodes that exist in this checkout run by default.
 NODE_MODULES: dict[str, str] = {name: NODES[name][0] for name in UP_NODES}
-__all__ = ["DEFAULT_NODES", "NODE_MODULES", "Launcher", "available_nodes", "build_params"]
+#: The nodes each arm has to itself under ``--arms K``: its driver (here the sim) and its motion node.
+ARM_NODES = ("sim", "motion")
+#: Nodes that take /clock under use_sim_time but, with several arms, serve them all: there is no
+#: one clock for them, so they run on the wall clock (the policy keeps each arm's time itself).
+SHARED_SIM_TIME_NODES = ("policy", "preference", "recorder", "player")
+__all__ = ["ARM_NODES", "DEFAULT_NODES", "NODE_MODULES", "Launcher", "available_nodes", "build_params",
+           "child_name"]
 
 
 def available_nodes() -> list[str]:
@@ -52,10 +63,20 @@ def _merge(base: dict, extra: dict) -> dict:
     return out
 
 
+def child_name(node: str, arm: int | None) -> str:
+    """The launcher's name of a node process (its log file, ``Launcher.pid``): ``arm1_sim`` for
+    arm 1's sim under ``--arms K``, the node's own name otherwise."""
+    return node if arm is None else f"arm{arm}_{node}"
+
+
 def build_params(profile: str, method: str, user_file: str | None, sim_time: bool,
-                 overrides: dict | None = None, sets: dict | None = None) -> dict:
+                 overrides: dict | None = None, sets: dict | None = None, arms: int = 1) -> dict:
     """The run's parameter tree: package defaults, CLI choices (``overrides``), the user's YAML
-    file, then single parameters given on the command line (``sets``, `seqrank up --set`)."""
+    file, then single parameters given on the command line (``sets``, `seqrank up --set`).
+
+    With ``arms`` = K > 1, each arm's sim and motion node (fully qualified ``/arm<k>/sim``, which
+    a plain ``sim`` entry does not match) get the ``sim`` and ``motion`` entries, then any
+    ``/arm<k>/<node>`` entry of the user's file; arm k's sim draws its noise from seed + k."""
     defaults_path = Path(__file__).resolve().parents[1] / "config" / "defaults.yaml"
     params: dict = yaml.safe_load(defaults_path.read_text()) if defaults_path.exists() else {}
     params = _merge(params, {
@@ -87,6 +108,18 @@ def build_params(profile: str, method: str, user_file: str | None, sim_time: boo
         params = _merge(params, loaded)
     if sets:
         params = _merge(params, sets)
+    if arms > 1:
+        params = _merge(params, {"policy": {"ros__parameters": {"arms": arms}}})
+        if sim_time:
+            params = _merge(params, {n: {"ros__parameters": {"use_sim_time": False}} for n in SHARED_SIM_TIME_NODES})
+        for k in range(arms):
+            for node in ARM_NODES:
+                base = params.get(node, {"ros__parameters": {}})
+                if node == "sim":
+                    seed = int(base.get("ros__parameters", {}).get("seed", 0)) + k
+                    base = _merge(base, {"ros__parameters": {"seed": seed}})
+                # a copy: a YAML dump writes shared objects as aliases, which rcl refuses
+                params[f"/arm{k}/{node}"] = copy.deepcopy(_merge(base, params.get(f"/arm{k}/{node}", {})))
     return params
 
 
@@ -100,8 +133,10 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
 
 @dataclass
 class _Child:
-    name: str
+    name: str  # the launcher's (child_name): log file, alive(), pid()
     module: str
+    node: str = ""  # the ROS node name ('' = name)
+    namespace: str = "/"
     proc: subprocess.Popen | None = None
     log: object = None
     deaths: list[float] = field(default_factory=list)
@@ -115,14 +150,25 @@ class Launcher:
     def __init__(self, nodes: list[str], params_file: Path, log_dir: Path, env: dict[str, str] | None = None,
                  max_restarts: int = 5, restart_window: float = 60.0, grace: float = 8.0,
                  echo: Callable[[str], None] = print, data_dir: Path | None = None,
-                 network: Network | None = None) -> None:
+                 network: Network | None = None, arms: int = 1, local_arms: list[int] | None = None) -> None:
+        if arms < 1:
+            raise ValueError(f"arms must be >= 1, got {arms}")
+        local = list(range(arms)) if local_arms is None else sorted(set(local_arms))
+        if not local or any(not 0 <= k < arms for k in local):
+            raise ValueError(f"local arms {local_arms} must be among 0..{arms - 1}")
         unknown = sorted(set(nodes) - set(NODE_MODULES))
         if unknown:
             raise ValueError(f"unknown node(s) {unknown}; choose from {sorted(NODE_MODULES)}")
         missing = sorted(set(nodes) - set(available_nodes()))
         if missing:
             raise ValueError(f"node(s) {missing} are not part of this checkout")
-        self.children = [_Child(n, NODE_MODULES[n]) for n in nodes]
+        self.arms = arms
+        self.children = []
+        for n in nodes:
+            if arms > 1 and n in ARM_NODES:
+                self.children += [_Child(child_name(n, k), NODE_MODULES[n], n, f"/arm{k}") for k in local]
+            else:
+                self.children.append(_Child(n, NODE_MODULES[n], n))
         self.params_file, self.log_dir = params_file, log_dir
         #: who the nodes may reach (default: this host only); ``network_warnings``: what of
         #: ``env`` it overrode or kept (``seqrank up`` prints them)
@@ -140,8 +186,12 @@ class Launcher:
     def _start(self, child: _Child) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         child.log = open(self.log_dir / f"{child.name}.log", "ab", buffering=0)
-        cmd = [sys.executable, "-m", child.module, "--ros-args", "-r", f"__node:={child.name}",
+        cmd = [sys.executable, "-m", child.module, "--ros-args", "-r", f"__node:={child.node or child.name}",
                "--params-file", str(self.params_file)]
+        if child.namespace != "/":
+            # The arm's nodes in its namespace (they put the arm's interfaces there themselves,
+            # seqrank_ros.names.in_arm); their sim time is the arm's own /clock.
+            cmd[4:4] = ["-r", f"__ns:={child.namespace}", "-r", f"/clock:={child.namespace}/clock"]
         child.proc = subprocess.Popen(cmd, stdout=child.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                       env=self.env, preexec_fn=_die_with_parent)
         child.starts += 1

@@ -103,12 +103,19 @@ class MotionNode(Node):
         # a sim at 50-130x real time a 30 ms wall lag is seconds of arm motion, and 1 % of the
         # soak's pushes were planned from such joints and refused by the controller.
         state = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joints, 10, callback_group=state)
-        self.create_subscription(PoseStamped, names.BLOCK_POSE, self._on_block, 10, callback_group=state)
-        self.create_subscription(Float64, names.SPEED_SCALING,
+        # The arm's interfaces under this node's namespace (names.in_arm): under `seqrank up
+        # --arms K` the motion node of arm k runs in /arm<k>, beside that arm's driver (or sim).
+        namespace = self.get_namespace()
+
+        def arm(name: str) -> str:
+            return names.in_arm(name, namespace)
+
+        self.create_subscription(JointState, arm(names.JOINT_STATES), self._on_joints, 10, callback_group=state)
+        self.create_subscription(PoseStamped, arm(names.BLOCK_POSE), self._on_block, 10, callback_group=state)
+        self.create_subscription(Float64, arm(names.SPEED_SCALING),
                                  self._on_scaling, 10, callback_group=state)
-        self._traj_pub = self.create_publisher(JointTrajectory, names.JTC_TOPIC, 10)
-        self._server = ActionServer(self, Push, names.PUSH_ACTION, execute_callback=self._execute,
+        self._traj_pub = self.create_publisher(JointTrajectory, arm(names.JTC_TOPIC), 10)
+        self._server = ActionServer(self, Push, arm(names.PUSH_ACTION), execute_callback=self._execute,
                                     goal_callback=self._on_goal, cancel_callback=lambda _g: CancelResponse.ACCEPT,
                                     callback_group=group, result_timeout=max(1, round(self.config.result_timeout)))
         Diagnostics(self, self._diagnostics)

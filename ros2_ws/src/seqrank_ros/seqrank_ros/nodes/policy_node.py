@@ -9,6 +9,14 @@ reward with its normalisation, relabelling and the rule for when the DQN learns 
 ``seqrank_core.learner.ActingLearner``, the same object ``seqrank train`` drives; this node
 converts messages and waits for the arm. Nothing here imports MuJoCo or gymnasium.
 
+Several arms (``arms`` = K > 1, `seqrank up --arms K`): the node acts on the arms under
+``/arm0`` .. ``/arm<K-1>`` (``names.arm_namespace``), one episode loop per arm, each with its own
+poses, joints, Push client and reset client, all on the one learner: each push of any arm is
+one ``act`` and one ``observe`` of the same DQN and replay, and every transition goes out on the
+one /policy/transition with an episode number unique across arms, so the preference node pools
+the segments of every arm. Each arm keeps its own time: the stamp of its newest joint state
+(every sim, like every driver, has its own clock, so the node itself runs off sim time).
+
 Durability (docs/durability.md): in ``train`` mode the node checkpoints the agent, its replay and
 its counters to ``<data_dir>/policy/checkpoint.pt`` every ``checkpoint_interval_steps`` steps and
 on a clean shutdown, atomically (``seqrank_core.checkpoint``), and resumes from that file when it
@@ -83,8 +91,16 @@ class PolicyNodeConfig:
     `seqrank train` run's checkpoint.pt; the resume checkpoint wins because it is newer."""
     checkpoint_out: str = ""
     """Extra copy of the resume checkpoint for this run ('' = none), written at the same times."""
+    arms: int = 1
+    """Arms to act on: 1, the arm's interfaces as named (/joint_states, /motion/push); K > 1, the K
+    arms under /arm0 .. /arm<K-1>, one episode at a time on each, one learner for all."""
 
     def __post_init__(self) -> None:
+        if self.arms < 1:
+            raise ValueError(f"arms must be >= 1, got {self.arms}")
+        if self.arms > 1 and self.reset_mode != "service":
+            raise ValueError("reset_mode 'operator' takes one arm (/policy/start_episode starts its episode); "
+                             f"got arms={self.arms}")
         if self.reset_mode not in ("service", "operator"):
             raise ValueError(f"reset_mode must be 'service' or 'operator', got {self.reset_mode!r}")
         if self.max_steps < 0 or self.checkpoint_interval_steps < 0:
@@ -94,6 +110,31 @@ class PolicyNodeConfig:
             raise ValueError(f"on_bad_checkpoint must be 'fail' or 'fresh', got {self.on_bad_checkpoint!r}")
         if not (math.isfinite(self.push_distance) and self.push_distance >= 0):
             raise ValueError(f"push_distance must be >= 0, got {self.push_distance}")
+
+
+class _Arm:
+    """One arm the node acts on: its interfaces under its namespace (``names.in_arm``), the
+    newest state it sent, and the episode it runs."""
+
+    def __init__(self, index: int, namespace: str) -> None:
+        self.index, self.namespace = index, namespace
+        self.lock = threading.Lock()  # poses, joints and the clock-back flag
+        self.poses: dict[str, PoseStamped] = {}
+        self.clock_went_back = False  # a pose stamped well before the one it replaced (_on_pose)
+        self.q = np.zeros(6)
+        self.joint_stamp: float | None = None  # stamp of the newest joint state (the arm's time)
+        self.episode = 0  # the episode it runs (taken from PolicyNode._take_episode)
+        self.in_episode = False  # a transition of self.episode has gone out
+        self.push: RaceFreeActionClient | None = None
+        self.reset = None
+        self.thread: threading.Thread | None = None
+
+    def name(self, name: str) -> str:
+        return names.in_arm(name, self.namespace)
+
+    @property
+    def label(self) -> str:
+        return "" if self.namespace == "/" else f"{self.namespace}: "
 
 
 class PolicyNode(Node):
@@ -106,71 +147,76 @@ class PolicyNode(Node):
         self.learner = ActingLearner(OBS_DIM, N_ACTIONS, self.learner_config, self.dqn_config,
                                      np.random.default_rng(self.config.seed))
         self.agent = self.learner.agent
-        self.episode = 0
-        self._in_episode = False  # a transition of self.episode has gone out
+        self.episode = 0  # the next episode number to hand out (_take_episode)
         data_dir = resolve_data_dir(self.config.data_dir)
         self.checkpoint_path = policy_checkpoint_path(data_dir)
         self._episode_mark = episode_mark_path(data_dir)
         self._restore(data_dir)  # raises CheckpointError (logged) for an unusable checkpoint
+        self._resume_episode = self.episode  # above every episode whose steps went out
         self._saved_steps = self.learner.steps
         self._state_lock = threading.Lock()  # agent, replay and counters vs. a checkpoint write
-        self._lock = threading.Lock()
-        self._poses: dict[str, PoseStamped] = {}
-        self._clock_went_back = False  # a pose stamped well before the one it replaced (_on_pose)
-        self._q = np.zeros(6)
-        self._model_msg: RewardModel | None = None  # the newest; loaded by the loop thread between pushes
+        self._episode_lock = threading.Lock()  # hands out episode numbers and writes the mark
+        self._model_msg: RewardModel | None = None  # the newest; loaded by a loop thread between pushes
         self._recent_success: list[bool] = []
         self._operator_go = threading.Event()
         group = ReentrantCallbackGroup()
-        # Poses and joints in one mutually exclusive group, so each topic's messages are handled
-        # in arrival order: in the reentrant group an older pose could finish after a newer one
-        # and replace it (seconds of sim time under a fast sim, and then read as a clock jump).
-        state = MutuallyExclusiveCallbackGroup()
-        for topic, key in ((names.BLOCK_POSE, "block"), (names.TARGET_POSE, "target"),
-                           (names.TCP_POSE, "tool"), (names.BLOCK_POSE_TRUE, "block_true")):
-            self.create_subscription(PoseStamped, topic, lambda m, k=key: self._on_pose(k, m), 10,
-                                     callback_group=state)
-        self.create_subscription(JointState, names.JOINT_STATES, self._on_joints, 10, callback_group=state)
+        self.arms = [_Arm(k, names.arm_namespace(k, self.config.arms)) for k in range(self.config.arms)]
+        for arm in self.arms:
+            # Poses and joints in one mutually exclusive group per arm, so each topic's messages
+            # are handled in arrival order: in the reentrant group an older pose could finish
+            # after a newer one and replace it (seconds of sim time under a fast sim, and then
+            # read as a clock jump).
+            state = MutuallyExclusiveCallbackGroup()
+            for topic, key in ((names.BLOCK_POSE, "block"), (names.TARGET_POSE, "target"),
+                               (names.TCP_POSE, "tool"), (names.BLOCK_POSE_TRUE, "block_true")):
+                self.create_subscription(PoseStamped, arm.name(topic),
+                                         lambda m, k=key, a=arm: self._on_pose(k, m, a), 10, callback_group=state)
+            self.create_subscription(JointState, arm.name(names.JOINT_STATES),
+                                     lambda m, a=arm: self._on_joints(m, a), 10, callback_group=state)
+            arm.push = RaceFreeActionClient(self, Push, arm.name(names.PUSH_ACTION), callback_group=group)
+            arm.reset = self.create_client(ResetEpisode, arm.name(names.RESET_EPISODE), callback_group=group)
         self.create_subscription(RewardModel, names.REWARD_MODEL, self._on_reward_model, LATCHED,
                                  callback_group=group)
         self._transition_pub = self.create_publisher(Transition, names.TRANSITION, 100)
         self._episode_pub = self.create_publisher(EpisodeSummary, names.EPISODE, 10)
-        self._push = RaceFreeActionClient(self, Push, names.PUSH_ACTION, callback_group=group)
-        self._reset = self.create_client(ResetEpisode, names.RESET_EPISODE, callback_group=group)
         self.create_service(Trigger, names.START_EPISODE, self._on_start_episode, callback_group=group)
         Diagnostics(self, self._diagnostics)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="policy-loop", daemon=True)
-        self._thread.start()
+        for arm in self.arms:
+            arm.thread = threading.Thread(target=self._run, args=(arm,), name=f"policy-loop-{arm.index}",
+                                          daemon=True)
+            arm.thread.start()
 
     # -- inputs -----------------------------------------------------------------------------------------
-    def _on_pose(self, key: str, msg: PoseStamped) -> None:
+    def _on_pose(self, key: str, msg: PoseStamped, arm: _Arm) -> None:
         try:
             check_pose(msg, key)
         except ValueError as exc:  # the last good pose stays
-            self.get_logger().warning(f"pose dropped: {exc}", throttle_duration_sec=5.0)
+            self.get_logger().warning(f"{arm.label}pose dropped: {exc}", throttle_duration_sec=5.0)
             return
-        with self._lock:
-            old = self._poses.get(key)
+        with arm.lock:
+            old = arm.poses.get(key)
             if old is not None and time_to_sec(msg.header.stamp) < time_to_sec(old.header.stamp) - CLOCK_BACK_S:
                 # Stamped well before the pose it follows: its publisher's clock went back (a
                 # respawned sim starts at 0). Every pose held is of the old clock.
-                self._poses.clear()
-                self._clock_went_back = True
-            self._poses[key] = msg
+                arm.poses.clear()
+                arm.clock_went_back = True
+            arm.poses[key] = msg
 
-    def _on_joints(self, msg: JointState) -> None:
+    def _on_joints(self, msg: JointState, arm: _Arm) -> None:
         q = joint_positions_by_name(msg)
         if q is not None:
-            self._q = q
+            with arm.lock:
+                arm.q = q
+                arm.joint_stamp = time_to_sec(msg.header.stamp)
 
     def _on_reward_model(self, msg: RewardModel) -> None:
-        try:  # loaded once here too: weights that do not load must never reach the loop thread
+        try:  # loaded once here too: weights that do not load must never reach the loop threads
             load_reward_model(msg, OBS_DIM, N_ACTIONS)
         except ValueError as exc:
             self.get_logger().error(f"reward model v{msg.version} ignored: {exc}", throttle_duration_sec=5.0)
             return
-        self._model_msg = msg  # loaded and relabelled by the loop thread, between steps
+        self._model_msg = msg  # loaded and relabelled by a loop thread, between steps
 
     def _on_start_episode(self, _req, res: Trigger.Response) -> Trigger.Response:
         if self.config.reset_mode != "operator":
@@ -190,20 +236,20 @@ class PolicyNode(Node):
                 return None
         return future.result()
 
-    def _fresh_poses(self, after: float, timeout: float = 10.0) -> dict[str, PoseStamped] | None:
-        """Poses stamped after node time ``after`` (so the observation follows the push).
+    def _fresh_poses(self, arm: _Arm, after: float, timeout: float = 10.0) -> dict[str, PoseStamped] | None:
+        """The arm's poses stamped after its time ``after`` (so the observation follows the push).
 
         Raises RuntimeError when the clock went back meanwhile (the node's, or the poses'):
         the arm's driver restarted (a respawned sim starts its clock at 0 and its scene
         afresh), so no pose of the new clock is "after" and none of the old one is fresh, and
         the episode cannot go on; the next one resets the scene."""
         deadline = time.monotonic() + timeout
-        called_at = self._now()  # `after` may be ahead of this node's clock (a reset's stamp)
+        called_at = self._now(arm)  # `after` may be ahead of this clock (a reset's stamp)
         while time.monotonic() < deadline and not self._stop.is_set():
-            with self._lock:
-                poses = dict(self._poses)
-                went_back, self._clock_went_back = self._clock_went_back, False
-            if went_back or self._now() < called_at - CLOCK_BACK_S:
+            with arm.lock:
+                poses = dict(arm.poses)
+                went_back, arm.clock_went_back = arm.clock_went_back, False
+            if went_back or self._now(arm) < called_at - CLOCK_BACK_S:
                 raise RuntimeError("the clock went back (the sim restarted?): episode abandoned")
             if all(k in poses and time_to_sec(poses[k].header.stamp) >= after for k in ("block", "target", "tool")):
                 return poses
@@ -220,12 +266,19 @@ class PolicyNode(Node):
         target = np.array([t.position.x, t.position.y])
         return obs, block_true, target
 
-    def _now(self) -> float:
+    def _now(self, arm: _Arm) -> float:
+        """The arm's time. One arm: this node's clock (the sim's /clock under use_sim_time).
+        Several: the stamp of the arm's newest joint state, since each sim (and each driver)
+        keeps its own clock; this node's clock until the first one arrives."""
+        if len(self.arms) > 1:
+            with arm.lock:
+                if arm.joint_stamp is not None:
+                    return arm.joint_stamp
         return self.get_clock().now().nanoseconds * 1e-9
 
     @property
     def total_steps(self) -> int:
-        """Pushes taken so far (the learner's schedule clock)."""
+        """Pushes taken so far, by every arm (the learner's schedule clock)."""
         return self.learner.steps
 
     @property
@@ -239,12 +292,14 @@ class PolicyNode(Node):
         if msg is None or msg.version == self.learner.reward_model_version:
             return
         with self._state_lock:
+            if msg.version == self.learner.reward_model_version:  # another arm's loop got there first
+                return
             self.learner.set_reward_model_bytes(bytes(msg.weights), int(msg.version), int(msg.feedback_count))
         self.get_logger().info(f"reward model v{msg.version}: relabelled {len(self.agent.buffer)} transitions")
 
-    def _run(self) -> None:
-        if not self._push.wait_for_server(timeout_sec=60.0):
-            self.get_logger().error("no /motion/push action server after 60 s")
+    def _run(self, arm: _Arm) -> None:
+        if not arm.push.wait_for_server(timeout_sec=60.0):
+            self.get_logger().error(f"no {arm.name(names.PUSH_ACTION)} action server after 60 s")
             return
         while not self._stop.is_set():
             if self.config.max_steps and self.total_steps >= self.config.max_steps:
@@ -252,29 +307,46 @@ class PolicyNode(Node):
                 self._save_checkpoint()
                 return
             try:
-                self._episode()
+                self._episode(arm)
             except Exception as exc:  # keep the node alive; the launcher shows the log
                 if self._stop.is_set():
                     return
-                self.get_logger().error(f"episode {self.episode} failed: {exc!r}")
-                if self._in_episode:  # its steps are out: the next episode takes a new number
-                    self.episode += 1
-                    self._in_episode = False
+                self.get_logger().error(f"{arm.label}episode {arm.episode} failed: {exc!r}")
+                self._end_episode(arm)
                 time.sleep(1.0)
 
-    def _start_episode(self) -> float | None:
-        """Start an episode: the node time from which poses show the new scene, or None."""
+    def _take_episode(self, arm: _Arm) -> None:
+        """Give the arm the next episode number, and mark it started (so a restart never reuses it)."""
+        with self._episode_lock:
+            arm.episode, arm.in_episode = self.episode, False
+            self.episode += 1
+            try:
+                write_episode_mark(self._episode_mark, arm.episode)
+            except OSError as exc:
+                self.get_logger().error(f"{self._episode_mark} not written: {exc}", throttle_duration_sec=60.0)
+
+    def _end_episode(self, arm: _Arm) -> None:
+        """The arm's episode is over. One none of whose steps went out gives its number back if
+        no arm took a later one (one arm: an episode is numbered by the steps that went out)."""
+        with self._episode_lock:
+            if not arm.in_episode and self.episode == arm.episode + 1:
+                self.episode = arm.episode
+            arm.in_episode = False
+
+    def _start_episode(self, arm: _Arm) -> float | None:
+        """Start an episode on the arm: its time from which poses show the new scene, or None."""
         if self.config.reset_mode == "operator":
             self.get_logger().info("place the block and call /policy/start_episode")
             while not self._operator_go.wait(0.5):
                 if self._stop.is_set():
                     return None
             self._operator_go.clear()
-            return self._now()
-        if not self._reset.wait_for_service(timeout_sec=10.0):
-            self.get_logger().error("no /sim/reset_episode service")
+            return self._now(arm)
+        if not arm.reset.wait_for_service(timeout_sec=10.0):
+            self.get_logger().error(f"no {arm.name(names.RESET_EPISODE)} service")
             return None
-        res = self._wait(self._reset.call_async(ResetEpisode.Request(seed=self.config.seed * 100_003 + self.episode)), 30.0)
+        request = ResetEpisode.Request(seed=self.config.seed * 100_003 + arm.episode)
+        res = self._wait(arm.reset.call_async(request), 30.0)
         if not (res and res.success):
             return None
         # The reset's own stamp too: this node's clock may lag the sim's, and a pose of the old
@@ -282,20 +354,18 @@ class PolicyNode(Node):
         # planned from the arm before the reset and refused by the controller (about 1 % of the
         # pushes under `seqrank up`). The sim stamps every state after a reset later than every
         # state before it.
-        return max(self._now(), time_to_sec(res.block_pose.header.stamp))
+        return max(self._now(arm), time_to_sec(res.block_pose.header.stamp))
 
-    def _episode(self) -> None:
-        started = self._start_episode()
+    def _episode(self, arm: _Arm) -> None:
+        self._take_episode(arm)
+        started = self._start_episode(arm)
         if started is None:
+            self._end_episode(arm)
             return
-        with self._lock:  # a restart of the sim before this reset is no reason to abandon it
-            self._clock_went_back = False
-        try:
-            write_episode_mark(self._episode_mark, self.episode)
-        except OSError as exc:
-            self.get_logger().error(f"{self._episode_mark} not written: {exc}", throttle_duration_sec=60.0)
+        with arm.lock:  # a restart of the sim before this reset is no reason to abandon it
+            arm.clock_went_back = False
         self._maybe_relabel()
-        poses = self._fresh_poses(max(started, self._now()))
+        poses = self._fresh_poses(arm, max(started, self._now(arm)))
         if poses is None:
             raise RuntimeError("no fresh block/target/tool poses after the reset")
         obs, block, target = self._observe(poses)
@@ -306,17 +376,19 @@ class PolicyNode(Node):
         for step in range(self.task.max_steps):
             if self._stop.is_set():
                 return
-            eps = self.learner.epsilon()
-            action = self.learner.act(obs)
-            q_before = self._q.copy()
+            with self._state_lock:  # another arm's observe may be training the network
+                eps = self.learner.epsilon()
+                action = self.learner.act(obs)
+            with arm.lock:
+                q_before = arm.q.copy()
             goal = Push.Goal(heading_bin=action, distance=self.config.push_distance)
-            handle = self._wait(self._push.send_goal_async(goal), 10.0)
+            handle = self._wait(arm.push.send_goal_async(goal), 10.0)
             if handle is None or not handle.accepted:
                 raise RuntimeError("push goal not accepted")
             result = self._wait(handle.get_result_async(), self.config.push_timeout)
             if result is None:
                 raise RuntimeError(f"no push result within {self.config.push_timeout} s")
-            poses = self._fresh_poses(self._now())
+            poses = self._fresh_poses(arm, self._now(arm))
             if poses is None:
                 raise RuntimeError("no fresh poses after the push")
             next_obs, block_after, target = self._observe(poses)
@@ -325,32 +397,33 @@ class PolicyNode(Node):
             success = outcome.success
             with self._state_lock:
                 learned = self.learner.observe(obs, action, next_obs, outcome.terminated, outcome.reward).learned_reward
-                self._in_episode = True
+                arm.in_episode = True
+                self._resume_episode = max(self._resume_episode, arm.episode + 1)
+                steps = self.total_steps
             true_return += outcome.reward
             learned_return += learned
-            self._publish_transition(step, obs, action, next_obs, outcome.reward, learned, outcome.terminated,
+            self._publish_transition(arm, step, obs, action, next_obs, outcome.reward, learned, outcome.terminated,
                                      outcome.truncated, success, bool(result.result.success), q_before)
             interval = self.config.checkpoint_interval_steps
-            if interval and self.total_steps % interval == 0:
+            if interval and steps % interval == 0:
                 self._save_checkpoint()
             self._maybe_relabel()
             obs = next_obs
             if outcome.terminated or outcome.truncated:
                 break
-        self._recent_success = (self._recent_success + [success])[-20:]
-        summary = EpisodeSummary(episode=self.episode, length=step + 1, success=success,
+        summary = EpisodeSummary(episode=arm.episode, length=step + 1, success=success,
                                  evaluation=not train, has_true_return=True, true_return=true_return,
                                  learned_return=learned_return, epsilon=eps, total_steps=self.total_steps,
                                  reward_model_version=self.reward_model_version)
         summary.header.stamp = self.get_clock().now().to_msg()
         self._episode_pub.publish(summary)
         with self._state_lock:
-            self.episode += 1
-            self._in_episode = False
+            self._recent_success = (self._recent_success + [success])[-20:]
+        self._end_episode(arm)
 
-    def _publish_transition(self, step, obs, action, next_obs, reward, learned, terminated,
+    def _publish_transition(self, arm, step, obs, action, next_obs, reward, learned, terminated,
                             truncated, success, push_ok, q) -> None:
-        msg = transition_to_msg(self.episode, step, obs, action, next_obs, reward, learned, terminated,
+        msg = transition_to_msg(arm.episode, step, obs, action, next_obs, reward, learned, terminated,
                                 truncated, success, push_ok, q)
         msg.header.stamp = self.get_clock().now().to_msg()
         self._transition_pub.publish(msg)
@@ -381,7 +454,7 @@ class PolicyNode(Node):
         if not self.learner.training:
             return  # an eval run changes nothing worth keeping
         with self._state_lock:
-            next_episode = self.episode + (1 if self._in_episode else 0)
+            next_episode = self._resume_episode  # an episode with steps out is never reused
             for path in (self.checkpoint_path, self.config.checkpoint_out):
                 if not path:
                     continue
@@ -404,14 +477,16 @@ class PolicyNode(Node):
     def close(self) -> None:
         self._stop.set()
         self._operator_go.set()
-        self._thread.join(timeout=5.0)
+        for arm in self.arms:
+            if arm.thread is not None:
+                arm.thread.join(timeout=5.0)
         if self.total_steps > self._saved_steps:
             self._save_checkpoint()
 
 
 def main(args: list[str] | None = None) -> int:
     try:
-        return run_node(PolicyNode, args=args)  # the agent loop has its own thread
+        return run_node(PolicyNode, args=args)  # each arm's episode loop has its own thread
     except CheckpointError:
         return 1  # logged by the node with the file's path; the launcher reports the exit
 

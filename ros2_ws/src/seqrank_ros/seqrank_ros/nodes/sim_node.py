@@ -25,12 +25,13 @@ from trajectory_msgs.msg import JointTrajectory
 
 from seqrank_core.robot import JOINT_NAMES
 from seqrank_interfaces.srv import ResetEpisode
+from seqrank_ros import names
 from seqrank_ros.conversions import pose_msg, sec_to_time, time_to_sec, yaw_quat_wxyz
 from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node, stream_qos
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_trajectory_limits, urdf_joint_limits
 
-JTC_TOPIC = "/scaled_joint_trajectory_controller/joint_trajectory"
+JTC_TOPIC = names.JTC_TOPIC
 
 
 @dataclass(frozen=True)
@@ -130,24 +131,31 @@ class SimNode(Node):
         # their sim-time rate and the publish cap.
         cfg = self.config
         cap = cfg.max_publish_rate
-        self._clock_pub = self.create_publisher(Clock, "/clock", stream_qos(max(cfg.clock_rate, cap)))
+        # Every interface under this node's namespace (names.in_arm): /arm0/joint_states for the
+        # sim of arm 0 under `seqrank up --arms K`, /joint_states when started without one.
+        namespace = self.get_namespace()
+
+        def arm(name: str) -> str:
+            return names.in_arm(name, namespace)
+
+        self._clock_pub = self.create_publisher(Clock, arm(names.CLOCK), stream_qos(max(cfg.clock_rate, cap)))
         state_qos = stream_qos(max(cfg.joint_state_rate, cap))
-        self._joint_pub = self.create_publisher(JointState, "/joint_states", state_qos)
-        self._scaling_pub = self.create_publisher(Float64, "/speed_scaling_state_broadcaster/speed_scaling", state_qos)
+        self._joint_pub = self.create_publisher(JointState, arm(names.JOINT_STATES), state_qos)
+        self._scaling_pub = self.create_publisher(Float64, arm(names.SPEED_SCALING), state_qos)
         from geometry_msgs.msg import PoseStamped
-        self._tcp_pub = self.create_publisher(PoseStamped, "/tcp_pose_broadcaster/pose", state_qos)
+        self._tcp_pub = self.create_publisher(PoseStamped, arm(names.TCP_POSE), state_qos)
         pose_qos = stream_qos(max(cfg.pose_rate, cap))
-        self._block_pub = self.create_publisher(PoseStamped, "/block_pose", pose_qos)
-        self._target_pub = self.create_publisher(PoseStamped, "/target_pose", pose_qos)
+        self._block_pub = self.create_publisher(PoseStamped, arm(names.BLOCK_POSE), pose_qos)
+        self._target_pub = self.create_publisher(PoseStamped, arm(names.TARGET_POSE), pose_qos)
         # Ground truth, sim only: the policy node computes the true task reward from it, as the
         # env does, while acting on the (noisy) /block_pose like a real perception pipeline.
-        self._true_block_pub = self.create_publisher(PoseStamped, "/sim/block_pose_true", pose_qos)
-        self._running_pub = self.create_publisher(Bool, "/io_and_status_controller/robot_program_running", LATCHED)
-        self.create_subscription(JointTrajectory, JTC_TOPIC, self._on_trajectory, 10)
-        self.create_service(Trigger, "/dashboard_client/play", self._on_play)
-        self.create_service(Trigger, "/dashboard_client/pause", self._on_pause)
-        self.create_service(Trigger, "/dashboard_client/stop", self._on_stop)
-        self.create_service(ResetEpisode, "/sim/reset_episode", self._on_reset)
+        self._true_block_pub = self.create_publisher(PoseStamped, arm(names.BLOCK_POSE_TRUE), pose_qos)
+        self._running_pub = self.create_publisher(Bool, arm(names.PROGRAM_RUNNING), LATCHED)
+        self.create_subscription(JointTrajectory, arm(names.JTC_TOPIC), self._on_trajectory, 10)
+        self.create_service(Trigger, arm(names.DASHBOARD_PLAY), self._on_play)
+        self.create_service(Trigger, arm(names.DASHBOARD_PAUSE), self._on_pause)
+        self.create_service(Trigger, arm(names.DASHBOARD_STOP), self._on_stop)
+        self.create_service(ResetEpisode, arm(names.RESET_EPISODE), self._on_reset)
         Diagnostics(self, self._diagnostics)
         self._publish_running()
 
