@@ -28,7 +28,7 @@ SUMMARIES = {
     "ranking": "time per answer of the incremental closure at 10k segments",
     "motion": "push planning time (IK + Ruckig)",
     "sim": "push actions/s of the MuJoCo env",
-    "ros_loop": "ROS loop vs in-process env throughput, push latency",
+    "ros_loop": "ROS loop vs in-process env throughput, push latency; --arms 1 2 ... for several arms",
     "bags": "recorder loss and throughput, player timing",
     "console": "console latency from pending query to page",
     "label_store": "cost of the durable label store per answer, resume time, file size",
