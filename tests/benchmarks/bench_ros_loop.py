@@ -52,14 +52,26 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def ros_loop(seconds: float, warmup: float, arms: int = 1) -> dict:
+def _sets(items: list[str]) -> dict:
+    """``NODE.PARAM=VALUE`` items as a parameter tree, checked and typed as `seqrank up --set` does."""
+    from seqrank_cli.up import _apply_set
+
+    tree: dict = {}
+    for item in items:
+        _apply_set(tree, item)
+    return tree
+
+
+def ros_loop(seconds: float, warmup: float, arms: int = 1, sets: list[str] | None = None) -> dict:
     from tests.ros.suite import Probe, running_nodes
     from seqrank_interfaces.msg import Transition
 
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
-        params = {"sim": {"ros__parameters": {"real_time_factor": 0.0}},
-                  "policy": {"ros__parameters": {"reward_source": "true"}}}
+        from seqrank_ros.launcher import _merge
+
+        params = _merge({"sim": {"ros__parameters": {"real_time_factor": 0.0}},
+                         "policy": {"ros__parameters": {"reward_source": "true"}}}, _sets(sets or []))
         with running_nodes(["sim", "motion", "policy"], Path(tmp), params, arms=arms) as launcher:
             probe = Probe("bench_loop")
             stamps: list[float] = []
@@ -129,6 +141,11 @@ def main() -> int:
     ap.add_argument("--actions", type=int, default=300, help="in-process actions")
     ap.add_argument("--arms", type=int, nargs="+", default=[1],
                     help="arm counts of the ROS loop (seqrank up --arms K), each measured in turn")
+    ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                    help="a node parameter for the ROS loop (repeatable), e.g. sim.max_publish_rate=50")
+    ap.add_argument("--ab", default=None, metavar="NODE.PARAM=VALUE",
+                    help="also measure each arm count with this parameter, alternating with the runs "
+                         "without it (an A/B pair in one run)")
     ap.add_argument("--rounds", type=int, default=1, help="passes over --arms (alternating, for the noise)")
     ap.add_argument("--json-out", default=None)
     ap.add_argument("--phase", choices=("in_process", "loop", "latency"), default=None,
@@ -139,7 +156,7 @@ def main() -> int:
     torch.set_num_threads(1)
     if args.phase:
         fn = {"in_process": lambda: {"in_process_actions_per_s": in_process(args.actions)},
-              "loop": lambda: ros_loop(args.seconds, args.warmup, args.arms[0]),
+              "loop": lambda: ros_loop(args.seconds, args.warmup, args.arms[0], args.set),
               "latency": lambda: push_latency(args.pushes)}[args.phase]
         print("RESULT " + json.dumps(fn()))
         return 0
@@ -148,10 +165,12 @@ def main() -> int:
     if any(k < 1 for k in args.arms) or args.rounds < 1:
         ap.error("--arms and --rounds must be >= 1")
 
-    def phase_run(phase: str, arms: int = 1) -> dict | None:
+    def phase_run(phase: str, arms: int = 1, variant: str = "") -> dict | None:
+        sets = [a for item in args.set + ([variant] if variant else []) for a in ("--set", item)]
         out = subprocess.run([sys.executable, __file__, "--phase", phase, "--seconds", str(args.seconds),
                               "--warmup", str(args.warmup), "--pushes", str(args.pushes),
-                              "--actions", str(args.actions), "--arms", str(arms)], capture_output=True, text=True)
+                              "--actions", str(args.actions), "--arms", str(arms), *sets],
+                             capture_output=True, text=True)
         line = next((l for l in out.stdout.splitlines() if l.startswith("RESULT ")), None)
         if line is None:
             print(out.stdout[-2000:], out.stderr[-4000:], file=sys.stderr)
@@ -161,12 +180,17 @@ def main() -> int:
     result: dict = {}
     by_arms: dict[int, list[float]] = {k: [] for k in args.arms}
     cpu_by_arms: dict[int, dict] = {}
-    phases = [("in_process", 1)] + [("loop", k) for _ in range(args.rounds) for k in args.arms] + [("latency", 1)]
-    for phase, arms in phases:
-        got = phase_run(phase, arms)
+    variants = [""] + ([args.ab] if args.ab else [])
+    ab: dict[str, list[float]] = {}
+    phases = ([("in_process", 1, "")] + [("loop", k, v) for _ in range(args.rounds) for k in args.arms
+                                         for v in variants] + [("latency", 1, "")])
+    for phase, arms, variant in phases:
+        got = phase_run(phase, arms, variant)
         if got is None:
             return 1
-        if phase == "loop":
+        if variant:
+            ab.setdefault(str(arms), []).append(got["ros_actions_per_s"])
+        elif phase == "loop":
             by_arms[arms].append(got["ros_actions_per_s"])
             cpu_by_arms[arms] = got["cpu_percent_of_one_core"]
             if arms == args.arms[0]:
@@ -174,6 +198,12 @@ def main() -> int:
         else:
             result.update(got)
     result["ros_actions_per_s"] = float(np.median(by_arms[args.arms[0]]))
+    result["ros_actions_per_s_runs"] = by_arms[args.arms[0]]
+    if args.ab:
+        result["ab_variant"] = args.ab
+        result["ab_actions_per_s_by_arms"] = ab
+        result["ab_ratio_over_baseline_by_arms"] = {
+            k: float(np.median(v)) / float(np.median(by_arms[int(k)])) for k, v in ab.items()}
     result["ratio_ros_over_in_process"] = result["ros_actions_per_s"] / result["in_process_actions_per_s"]
     if len(args.arms) > 1 or args.arms != [1]:
         base = float(np.median(by_arms[1])) if by_arms.get(1) else None
