@@ -8,7 +8,8 @@ Prints (and writes as JSON with --json-out):
 - with ``--arms 1 2 ...``: the ROS loop's rate with K arms (``seqrank up --arms K``: K sim + motion
   pairs under /arm<k>, the one policy acting on all of them), each K in a fresh process, and its
   ratio to one arm. A push is mostly arm time and DDS waits, so K arms overlap them, up to the cores;
-- latency of one push through /motion/push from a client (median, p99), sim and motion only;
+- latency of one push through /motion/push from a client (median, p99), sim and motion only, and
+  where it goes: to the goal's acceptance, to the motion node's trajectory, to the result;
 - CPU per node (utime+stime from /proc over the measured window, as a percentage of one core).
 
 Usage: python tests/benchmarks/bench_ros_loop.py [--seconds 60] [--pushes 40] [--arms 1 2]
@@ -91,18 +92,33 @@ def ros_loop(seconds: float, warmup: float, arms: int = 1, sets: list[str] | Non
     return out
 
 
-def push_latency(pushes: int) -> dict:
+def push_latency(pushes: int, sets: list[str] | None = None) -> dict:
+    """Pushes through /motion/push from a client (sim and motion only), each split where its wall
+    time goes: goal sent -> accepted; -> the motion node's trajectory seen on the controller
+    topic (it waited for joints and a block pose taken after the goal, then planned); -> the
+    result (the sim ran the trajectory, the motion node saw the arm arrive and settle and took a
+    block pose after that). Also the sim time one push takes, trajectory and idle running included."""
     from rclpy.action import ActionClient
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
+
     from tests.ros.suite import Probe, running_nodes
     from seqrank_interfaces.action import Push
     from seqrank_interfaces.srv import ResetEpisode
+    from seqrank_ros import names
+    from seqrank_ros.launcher import _merge
 
-    lat = []
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        params = {"sim": {"ros__parameters": {"real_time_factor": 0.0}}}
+        params = _merge({"sim": {"ros__parameters": {"real_time_factor": 0.0}}}, _sets(sets or []))
         with running_nodes(["sim", "motion"], Path(tmp), params):
             probe = Probe("bench_push")
-            client = ActionClient(probe.node, Push, "/motion/push")
+            seen: dict = {"trajectory_at": None, "clock": 0.0}
+            probe.node.create_subscription(JointTrajectory, names.JTC_TOPIC,
+                                           lambda _m: seen.__setitem__("trajectory_at", time.perf_counter()), 10)
+            probe.node.create_subscription(
+                Clock, names.CLOCK, lambda m: seen.__setitem__("clock", m.clock.sec + m.clock.nanosec * 1e-9), 10)
+            client = ActionClient(probe.node, Push, names.PUSH_ACTION)
             assert client.wait_for_server(timeout_sec=60)
             # Warm-up push, not timed: the first goal's response can be lost while the server's
             # reply writer is still matching the new client (DDS discovery), so resend it.
@@ -121,16 +137,27 @@ def push_latency(pushes: int) -> dict:
             rng = np.random.default_rng(0)
             for i in range(pushes):
                 if i % 10 == 0:
-                    probe.call(ResetEpisode, "/sim/reset_episode", ResetEpisode.Request(seed=i))
+                    probe.call(ResetEpisode, names.RESET_EPISODE, ResetEpisode.Request(seed=i))
+                seen["trajectory_at"] = None
+                clock0 = seen["clock"]
                 t0 = time.perf_counter()
                 goal = client.send_goal_async(Push.Goal(heading_bin=int(rng.integers(8)), distance=0.05))
-                probe.wait_for(goal.done, 30, "goal")
+                while not goal.done():
+                    time.sleep(0.0005)
+                t1 = time.perf_counter()
                 res = goal.result().get_result_async()
-                probe.wait_for(res.done, 60, "result")
-                lat.append(time.perf_counter() - t0)
+                while not res.done():
+                    time.sleep(0.0005)
+                t3 = time.perf_counter()
+                t2 = seen["trajectory_at"] if seen["trajectory_at"] is not None else float("nan")
+                rows.append((t3 - t0, t1 - t0, t2 - t1, t3 - t2, seen["clock"] - clock0))
             probe.close()
-    a = np.array(lat) * 1000
-    return {"push_latency_ms_median": float(np.median(a)), "push_latency_ms_p99": float(np.percentile(a, 99))}
+    a = np.array(rows)
+    ms = lambda col, q=50: float(np.nanpercentile(a[:, col], q) * 1000)  # noqa: E731
+    return {"push_latency_ms_median": ms(0), "push_latency_ms_p99": ms(0, 99),
+            "push_accept_ms_median": ms(1), "push_accept_to_trajectory_ms_median": ms(2),
+            "push_trajectory_to_result_ms_median": ms(3),
+            "push_sim_seconds_median": float(np.median(a[:, 4]))}
 
 
 def main() -> int:
@@ -157,7 +184,7 @@ def main() -> int:
     if args.phase:
         fn = {"in_process": lambda: {"in_process_actions_per_s": in_process(args.actions)},
               "loop": lambda: ros_loop(args.seconds, args.warmup, args.arms[0], args.set),
-              "latency": lambda: push_latency(args.pushes)}[args.phase]
+              "latency": lambda: push_latency(args.pushes, args.set)}[args.phase]
         print("RESULT " + json.dumps(fn()))
         return 0
     import subprocess
