@@ -7,7 +7,7 @@ Prints (and writes as JSON with --json-out):
 - their ratio;
 - with ``--arms 1 2 ...``: the ROS loop's rate with K arms (``seqrank up --arms K``: K sim + motion
   pairs under /arm<k>, the one policy acting on all of them), each K in a fresh process, and its
-  ratio to one arm. A push is mostly arm time and DDS waits, so K arms overlap them, up to the cores;
+  ratio to one arm (the arms share only the policy process, so the rate can grow with free cores);
 - latency of one push through /motion/push from a client (median, p99), sim and motion only, and
   where it goes: to the goal's acceptance, to the motion node's trajectory, to the result;
 - CPU per node (utime+stime from /proc over the measured window, as a percentage of one core).
@@ -53,12 +53,14 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _sets(items: list[str]) -> dict:
-    """``NODE.PARAM=VALUE`` items as a parameter tree, checked and typed as `seqrank up --set` does."""
+def _params(base: dict, sets: list[str] | None) -> dict:
+    """``base`` with the ``NODE.PARAM=VALUE`` items on top, checked and typed as `seqrank up --set` does."""
+    import copy
+
     from seqrank_cli.up import _apply_set
 
-    tree: dict = {}
-    for item in items:
+    tree = copy.deepcopy(base)
+    for item in sets or []:
         _apply_set(tree, item)
     return tree
 
@@ -69,10 +71,8 @@ def ros_loop(seconds: float, warmup: float, arms: int = 1, sets: list[str] | Non
 
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
-        from seqrank_ros.launcher import _merge
-
-        params = _merge({"sim": {"ros__parameters": {"real_time_factor": 0.0}},
-                         "policy": {"ros__parameters": {"reward_source": "true"}}}, _sets(sets or []))
+        params = _params({"sim": {"ros__parameters": {"real_time_factor": 0.0}},
+                          "policy": {"ros__parameters": {"reward_source": "true"}}}, sets)
         with running_nodes(["sim", "motion", "policy"], Path(tmp), params, arms=arms) as launcher:
             probe = Probe("bench_loop")
             stamps: list[float] = []
@@ -106,11 +106,10 @@ def push_latency(pushes: int, sets: list[str] | None = None) -> dict:
     from seqrank_interfaces.action import Push
     from seqrank_interfaces.srv import ResetEpisode
     from seqrank_ros import names
-    from seqrank_ros.launcher import _merge
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        params = _merge({"sim": {"ros__parameters": {"real_time_factor": 0.0}}}, _sets(sets or []))
+        params = _params({"sim": {"ros__parameters": {"real_time_factor": 0.0}}}, sets)
         with running_nodes(["sim", "motion"], Path(tmp), params):
             probe = Probe("bench_push")
             seen: dict = {"trajectory_at": None, "clock": 0.0}

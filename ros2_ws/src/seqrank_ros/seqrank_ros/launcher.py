@@ -37,6 +37,7 @@ from typing import Callable
 import yaml
 
 from seqrank_core.paths import DATA_DIR_ENV  # noqa: E402 (the data folder has one owner)
+from seqrank_ros.names import arm_namespace
 from seqrank_ros.network import Network
 from seqrank_ros.registry import DEFAULT_NODES, NODES, STOP_GRACE_S, UP_NODES  # noqa: E402
 
@@ -119,7 +120,8 @@ def build_params(profile: str, method: str, user_file: str | None, sim_time: boo
                     seed = int(base.get("ros__parameters", {}).get("seed", 0)) + k
                     base = _merge(base, {"ros__parameters": {"seed": seed}})
                 # a copy: a YAML dump writes shared objects as aliases, which rcl refuses
-                params[f"/arm{k}/{node}"] = copy.deepcopy(_merge(base, params.get(f"/arm{k}/{node}", {})))
+                key = f"{arm_namespace(k, arms)}/{node}"
+                params[key] = copy.deepcopy(_merge(base, params.get(key, {})))
     return params
 
 
@@ -162,11 +164,11 @@ class Launcher:
         missing = sorted(set(nodes) - set(available_nodes()))
         if missing:
             raise ValueError(f"node(s) {missing} are not part of this checkout")
-        self.arms = arms
         self.children = []
         for n in nodes:
             if arms > 1 and n in ARM_NODES:
-                self.children += [_Child(child_name(n, k), NODE_MODULES[n], n, f"/arm{k}") for k in local]
+                self.children += [_Child(child_name(n, k), NODE_MODULES[n], n, arm_namespace(k, arms))
+                                  for k in local]
             else:
                 self.children.append(_Child(n, NODE_MODULES[n], n))
         self.params_file, self.log_dir = params_file, log_dir

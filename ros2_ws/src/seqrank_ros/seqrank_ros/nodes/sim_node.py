@@ -31,8 +31,6 @@ from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node, stream_qos
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_trajectory_limits, urdf_joint_limits
 
-JTC_TOPIC = names.JTC_TOPIC
-
 
 @dataclass(frozen=True)
 class SimNodeConfig:
