@@ -76,6 +76,58 @@ class Ur5Kinematics:
         self._shoulder_height = float(self.data.oMi[2].translation[2])
         # (q bytes, task Jacobian) of the last converged solve, reused for the next line's start.
         self._last_jac: tuple[bytes, np.ndarray] = (b"", np.zeros((5, 6)))
+        self._chain = self._serial_chain()
+
+    def _serial_chain(self) -> tuple[list[tuple[np.ndarray, np.ndarray, int]], np.ndarray, pin.SE3]:
+        """The model's joints as (placement rotation, placement translation, axis index) from the
+        root to the tip's joint, the tip's placement in that joint, for :meth:`tip_poses`.
+        Read from the Pinocchio model itself, so the batched FK and :meth:`tip_position` share
+        one source of truth (a test holds them equal)."""
+        axes = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
+        chain = []
+        for i in range(1, self.model.njoints):
+            kind = self.model.joints[i].shortname()
+            if self.model.parents[i] != i - 1 or kind not in axes:
+                raise ValueError(f"batched FK needs a serial chain of RX/RY/RZ joints; joint {i} is {kind} "
+                                 f"under {self.model.parents[i]}")
+            placement = self.model.jointPlacements[i]
+            chain.append((placement.rotation.copy(), placement.translation.copy(), axes[kind]))
+        tip = self.model.frames[self._tip_id]
+        if tip.parentJoint != self.model.njoints - 1:
+            raise ValueError("batched FK needs the pusher tip on the last joint")
+        # The chain starts from base <- world (its translation is added in tip_poses).
+        return chain, self._base_world.rotation.copy(), tip.placement
+
+    def tip_poses(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`tip_pose` of many joint vectors at once: ``(tips [N, 3], tool z axes [N, 3])``
+        in ``base``, by the same model's placements composed in numpy (one pass over the six
+        joints for all N, instead of N Pinocchio calls)."""
+        qs = np.asarray(qs, dtype=float).reshape(-1, 6)
+        chain, base_r, tip = self._chain
+        n = len(qs)
+        # cols[b, a, i] = R_i[a, b]: the N rotations' columns, contiguous per column, so a
+        # constant right factor is one small matrix product for all N and a joint rotation mixes
+        # two contiguous blocks.
+        cols = np.repeat(base_r.T[:, :, None], n, axis=2)
+        pos = np.repeat(self._base_world.translation[:, None], n, axis=1)
+        c, s = np.cos(qs.T), np.sin(qs.T)
+        for j, (r_place, p_place, axis) in enumerate(chain):
+            flat = cols.reshape(3, 3 * n)
+            pos += (p_place @ flat).reshape(3, n)
+            cols = (r_place.T @ flat).reshape(3, 3, n)
+            # Right-multiply by the rotation about the joint axis: it mixes two columns.
+            u, v = ((1, 2), (2, 0), (0, 1))[axis]
+            col_u, col_v = cols[u].copy(), cols[v]
+            cols[u] = col_u * c[j] + col_v * s[j]
+            cols[v] = col_v * c[j] - col_u * s[j]
+        flat = cols.reshape(3, 3 * n)
+        tips = (pos + (tip.translation @ flat).reshape(3, n)).T
+        axes = (tip.rotation[:, 2] @ flat).reshape(3, n).T
+        return tips, axes
+
+    def tip_positions(self, qs: np.ndarray) -> np.ndarray:
+        """:meth:`tip_position` of many joint vectors at once ([N, 6] -> [N, 3]); see :meth:`tip_poses`."""
+        return self.tip_poses(qs)[0]
 
     # ----------------------------------------------------------------- forward kinematics
     def fk(self, q: np.ndarray) -> np.ndarray:

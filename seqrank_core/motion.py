@@ -637,7 +637,7 @@ class PushPlanner:
     def check_tool_path(self, trajectory: JointTrajectory) -> None:
         """Raise ``OutsideWorkspaceError`` if FK puts the pusher tip of any sample of
         ``trajectory`` outside the workspace box; the message names the phase and the point."""
-        tips = np.array([self.kinematics.tip_position(q) for q in trajectory.q])
+        tips = self.kinematics.tip_positions(trajectory.q)
         index = _first_outside(tips, *self.config.tool_box)
         if index is None:
             return

@@ -116,6 +116,22 @@ def test_fk_uses_ur_base_frame() -> None:
     assert np.allclose(pose[:3, 3], [-0.81725, -0.19145, -0.005491], atol=1e-5)
 
 
+def test_batched_fk_matches_pinocchio_per_sample() -> None:
+    """``tip_poses`` (the planner's check of every sample) is the same FK as ``tip_pose``."""
+    kin = Ur5Kinematics()
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 349):
+        qs = rng.uniform(kin.lower, kin.upper, (n, 6))
+        tips, axes = kin.tip_poses(qs)
+        assert tips.shape == axes.shape == (n, 3)
+        for q, tip, axis in zip(qs, tips, axes):
+            ref_tip, ref_axis = kin.tip_pose(q)
+            np.testing.assert_allclose(tip, ref_tip, atol=1e-12)
+            np.testing.assert_allclose(axis, ref_axis, atol=1e-12)
+    np.testing.assert_allclose(kin.tip_positions(np.asarray(HOME_Q)), [kin.tip_position(np.asarray(HOME_Q))],
+                               atol=1e-12)
+
+
 def test_home_q_is_tool_down_elbow_up_over_workspace_center() -> None:
     kin = Ur5Kinematics(MotionConfig().pusher_length)
     q = np.array(HOME_Q)
