@@ -28,6 +28,27 @@ from seqrank_core.robot import (
 #: Tool0 z axis when "pointing down", in ``base`` (and in the URDF world: both share z).
 TOOL_DOWN = np.array([0.0, 0.0, -1.0])
 _EYE5 = np.eye(5)
+try:  # the gufunc behind np.linalg.solve, without its Python wrapper (a quarter of the time on 5x5)
+    from numpy.linalg._umath_linalg import solve1 as _gufunc_solve1
+except ImportError:  # pragma: no cover - another numpy layout
+    _gufunc_solve1 = None
+
+
+def _solve5(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(a, b)`` for one small system, raising ``UnreachableError`` when ``a`` is
+    singular (a kinematic singularity) instead of returning non-finite values."""
+    if _gufunc_solve1 is None:
+        try:
+            return np.linalg.solve(a, b)
+        except np.linalg.LinAlgError as err:
+            raise UnreachableError(f"singular task Jacobian: {err}") from err
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        x = _gufunc_solve1(a, b)
+    if not np.all(np.isfinite(x)):
+        raise UnreachableError("singular task Jacobian (the arm is at a kinematic singularity)")
+    return x
+
+
 #: Beyond this distance from the shoulder-lift axis [m] no tool-down pose exists
 #: (upper arm 0.425 + forearm 0.392 + wrist offsets); used to fail fast on far targets.
 _MAX_REACH = 0.95
@@ -221,7 +242,7 @@ class Ur5Kinematics:
                 return q, task_jac
             task_err[:3] = e_pos
             task_err[3:] = rot_xy @ e_axis
-            dq = task_jac.T @ np.linalg.solve(task_jac @ task_jac.T + damping_sq, task_err)
+            dq = task_jac.T @ _solve5(task_jac @ task_jac.T + damping_sq, task_err)
             step = math.sqrt(float(dq @ dq))
             if step > max_step:
                 dq *= max_step / step
@@ -297,7 +318,7 @@ class Ur5Kinematics:
         knots[0] = np.asarray(q_start, dtype=float)
         cached_q, cached_jac = self._last_jac
         if cached_q == knots[0].tobytes():  # the previous line ended here: its last Jacobian
-            tangents[0] = cached_jac.T @ np.linalg.solve(cached_jac @ cached_jac.T, rhs)
+            tangents[0] = cached_jac.T @ _solve5(cached_jac @ cached_jac.T, rhs)
         else:
             tangents[0] = self.line_tangent(knots[0], (end - start) / length)
         lower, upper = self.lower, self.upper
@@ -305,7 +326,7 @@ class Ur5Kinematics:
             guess = np.minimum(np.maximum(knots[k - 1] + h * tangents[k - 1], lower), upper)
             q, task_jac = self._solve(points[k], guess)
             knots[k] = q
-            tangents[k] = task_jac.T @ np.linalg.solve(task_jac @ task_jac.T, rhs)
+            tangents[k] = task_jac.T @ _solve5(task_jac @ task_jac.T, rhs)
             jump = float(np.max(np.abs(q - knots[k - 1])))
             if jump > max_knot_jump:
                 raise UnreachableError(
@@ -335,7 +356,7 @@ class Ur5Kinematics:
         jac = pin.getFrameJacobian(self.model, self.data, self._tip_id, pin.LOCAL_WORLD_ALIGNED)
         task_jac = np.vstack((jac[:3], rot[:, :2].T @ jac[3:]))
         rhs = np.concatenate((self._world_base.rotation @ np.asarray(direction, float), [0.0, 0.0]))
-        return task_jac.T @ np.linalg.solve(task_jac @ task_jac.T, rhs)
+        return task_jac.T @ _solve5(task_jac @ task_jac.T, rhs)
 
     def line_deviation(
         self, q_samples: np.ndarray, start: np.ndarray, end: np.ndarray
