@@ -44,7 +44,7 @@ def _solve5(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             raise UnreachableError(f"singular task Jacobian: {err}") from err
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         x = _gufunc_solve1(a, b)
-    if not np.all(np.isfinite(x)):
+    if not math.isfinite(float(x @ x)):
         raise UnreachableError("singular task Jacobian (the arm is at a kinematic singularity)")
     return x
 

@@ -298,13 +298,19 @@ class _JointSpline:
         """(q, dq/ds, d2q/ds2) at parameters ``s`` (shape [N]); each [N, 6]."""
         knots = self.s
         s = np.minimum(np.maximum(np.asarray(s, dtype=float), knots[0]), knots[-1])
-        i = np.minimum(np.searchsorted(knots, s, side="right") - 1, len(self.h) - 1)
-        h = self.h[i][:, None]
-        a = ((knots[i + 1] - s)[:, None]) / h  # weight of the left knot
+        if len(self.h) == 1:
+            # One interval (most push phases): its rows broadcast, no gather per sample.
+            h = self.h[0]
+            a = ((knots[1] - s) / h)[:, None]  # weight of the left knot
+            m0, m1, q0, q1, slope = self.m[0], self.m[1], self.q[0], self.q[1], self.slope[0]
+        else:
+            i = np.minimum(np.searchsorted(knots, s, side="right") - 1, len(self.h) - 1)
+            h = self.h[i][:, None]
+            a = ((knots[i + 1] - s)[:, None]) / h
+            m0, m1, q0, q1, slope = self.m[i], self.m[i + 1], self.q[i], self.q[i + 1], self.slope[i]
         b = 1.0 - a
-        m0, m1, q0, q1 = self.m[i], self.m[i + 1], self.q[i], self.q[i + 1]
         q = a * q0 + b * q1 + ((a * a * a - a) * m0 + (b * b * b - b) * m1) * (h * h / 6.0)
-        dq = self.slope[i] + ((1.0 - 3.0 * a * a) * m0 + (3.0 * b * b - 1.0) * m1) * (h / 6.0)
+        dq = slope + ((1.0 - 3.0 * a * a) * m0 + (3.0 * b * b - 1.0) * m1) * (h / 6.0)
         ddq = a * m0 + b * m1
         return q, dq, ddq
 
