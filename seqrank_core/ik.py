@@ -52,6 +52,11 @@ def _solve5(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 #: Beyond this distance from the shoulder-lift axis [m] no tool-down pose exists
 #: (upper arm 0.425 + forearm 0.392 + wrist offsets); used to fail fast on far targets.
 _MAX_REACH = 0.95
+#: Convergence threshold of the knot solves along a line [m, rad]: 0.1 mm and 0.006 degrees,
+#: 25 times inside the planner's 2.5 mm check of the path between knots. From the first-order
+#: guess one DLS step lands at about 30 um, so knots stop there instead of taking a further
+#: step to 1e-6.
+_KNOT_TOLERANCE = 1e-4
 
 
 class UnreachableError(ValueError):
@@ -267,6 +272,7 @@ class Ur5Kinematics:
     ) -> tuple[np.ndarray, np.ndarray]:
         """IK at ``n_intervals + 1`` evenly spaced tip points from ``start`` to ``end``.
 
+        Knots are solved to ``_KNOT_TOLERANCE`` (0.1 mm, 1e-4 rad), not to :meth:`ik`'s 1e-6.
         The first knot is ``q_start`` itself (its tip is taken to be at ``start``); each
         further solve starts from the previous knot moved along the line's tangent (a
         first-order prediction on the same branch), so the joints follow one branch.
@@ -324,7 +330,7 @@ class Ur5Kinematics:
         lower, upper = self.lower, self.upper
         for k in range(1, n_intervals + 1):
             guess = np.minimum(np.maximum(knots[k - 1] + h * tangents[k - 1], lower), upper)
-            q, task_jac = self._solve(points[k], guess)
+            q, task_jac = self._solve(points[k], guess, _KNOT_TOLERANCE)
             knots[k] = q
             tangents[k] = task_jac.T @ _solve5(task_jac @ task_jac.T, rhs)
             jump = float(np.max(np.abs(q - knots[k - 1])))

@@ -330,8 +330,9 @@ def test_ik_line_knots_reach_their_points_and_tangents_match(planner: PushPlanne
     np.testing.assert_allclose(s, np.linspace(0.0, np.linalg.norm(end - start), 4))
     for k, q in enumerate(knots):
         tip, axis = kin.tip_pose(q)
-        assert np.linalg.norm(tip - (start + s[k] * direction)) < 1e-5
-        assert axis[2] < -1.0 + 1e-9
+        # Knots are solved to 0.1 mm and 1e-4 rad (ik._KNOT_TOLERANCE), not to ik()'s 1e-6.
+        assert np.linalg.norm(tip - (start + s[k] * direction)) < 1e-4
+        assert axis[2] < -math.cos(1e-4)
         np.testing.assert_allclose(tangents[k], kin.line_tangent(q, direction), atol=1e-9)
     s2, knots2 = kin.ik_line_knots(start, end, q0, 3)
     assert np.array_equal(s2, s) and np.array_equal(knots2, knots)
