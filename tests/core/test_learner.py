@@ -1,4 +1,4 @@
-"""ActingLearner: the learned reward it relabels with (ensemble mean, pessimistic)."""
+"""ActingLearner: the learned reward it relabels with (ensemble mean, pessimistic), and the gate on its first steps."""
 
 from __future__ import annotations
 
@@ -49,3 +49,34 @@ def test_pessimism_validation_and_a_single_model_warns() -> None:
     with pytest.warns(UserWarning, match="no spread"):
         learner.set_reward_model(single, version=1)
     np.testing.assert_allclose(learner.agent.buffer.rewards[:30], single.step_rewards(obs, act, nxt), rtol=1e-6)
+
+
+def test_the_dqn_takes_no_step_before_a_reward_model_on_enough_answers() -> None:
+    """The fine-tuning gate: with a learned reward the DQN's weights do not move until a reward
+    model trained on at least ``min_reward_answers`` answers is installed; then they do."""
+    rng = np.random.default_rng(5)
+    learner = ActingLearner(OBS_DIM, N_ACTIONS, LearnerConfig(min_reward_answers=40),
+                            DQNConfig(buffer_size=256, batch_size=8, learning_starts=5, train_frequency=1),
+                            rng=np.random.default_rng(0))
+    weights = lambda: [p.detach().clone() for p in learner.agent.q_network.parameters()]  # noqa: E731
+    start = weights()
+
+    def push(n: int) -> list[bool]:
+        return [learner.observe(rng.normal(size=OBS_DIM).astype(np.float32), int(rng.integers(N_ACTIONS)),
+                                rng.normal(size=OBS_DIM).astype(np.float32), False, 1.0).updated
+                for _ in range(n)]
+
+    assert not any(push(20))  # no reward model yet
+    model = RewardModel(OBS_DIM, N_ACTIONS, RewardModelConfig(hidden=16, inputs="potential"), seed=1)
+    learner.set_reward_model(model, version=1, answers=20)
+    assert not any(push(20))  # a model of 20 answers: below the gate
+    assert all(torch.equal(a, b) for a, b in zip(start, weights()))
+    learner.set_reward_model(model, version=2, answers=40)
+    assert all(push(5))  # at the gate: every transition takes its step
+    assert not all(torch.equal(a, b) for a, b in zip(start, weights()))
+    # With the true reward the gate does not apply.
+    true = ActingLearner(OBS_DIM, N_ACTIONS, LearnerConfig(reward_source="true", min_reward_answers=40),
+                         DQNConfig(buffer_size=64, batch_size=8, learning_starts=5), rng=np.random.default_rng(0))
+    updated = [true.observe(rng.normal(size=OBS_DIM).astype(np.float32), 0, rng.normal(size=OBS_DIM).astype(np.float32),
+                            False, 1.0).updated for _ in range(10)]
+    assert updated[-1]
