@@ -23,6 +23,8 @@ SUMMARIES = {
               "seeds (hours on 2 cores; --reuse resumes)",
     "throughput": "actions/s in-process and over ROS, planning, reward-model and DQN updates, peak memory per node",
     "train": "true reward vs RLHF (root) over seeds, 20k steps each",
+    "finetune": "fine-tuning settings (gate, epsilon, lr, warm start, ensemble, pessimism) on the demo policy, "
+                "which has a gap on real (5 seeds, ~15 min)",
     "reward_learning": "what 200/400/800 answers buy the reward model: accuracy, ordinary pairs, bits per answer, "
                        "wrong pairs, by method, teacher and protocol (5 seeds)",
     "ranking": "time per answer of the incremental closure at 10k segments",
