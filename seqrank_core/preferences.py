@@ -58,7 +58,11 @@ __all__ = [
 ]
 
 
-CHALLENGER_SELECTIONS = ("uniform", "disagreement")
+CHALLENGER_SELECTIONS = ("uniform", "disagreement", "disagreement_pref", "disagreement_logit")
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
 
 
 @dataclass(frozen=True)
@@ -111,8 +115,13 @@ class CollectorConfig:
     ``disagreement`` (B-Pref's disagreement sampling: of ``disagreement_candidates`` uniform
     windows, the one whose predicted return the reward-model ensemble disputes most, std over
     members; a query of two fresh segments, every pairwise one, takes the candidate pair with the
-    largest std of the predicted preference probability). Needs ``reward.ensemble_size >= 2``;
-    uniform until the first reward model."""
+    largest std of the predicted preference probability). Two variants score the comparison the
+    challenger will actually be asked, against its defender: ``disagreement_pref`` (B-Pref's
+    measure: the std over members of P(challenger beats defender) = sigmoid(R_c - R_d)) and
+    ``disagreement_logit`` (imitation's ``ActiveSelectionFragmenter`` with
+    ``uncertainty_on="logit"``: the std of R_c - R_d); for two fresh segments they score the
+    candidate pairs the same way. Every ``disagreement*`` needs ``reward.ensemble_size >= 2`` and
+    is uniform until the first reward model."""
     disagreement_candidates: int = 10
     """``disagreement``: candidate windows (pairs, for two fresh segments) drawn per query."""
     segment: SegmentConfig = field(default_factory=SegmentConfig)
@@ -153,8 +162,8 @@ class CollectorConfig:
         """The checks that need ``reward`` as it will be used. Not in ``__post_init__``: a node
         declares the collector's own fields first, with the default ``reward``, and sets the
         declared ``reward.*`` after (``PreferenceCollector`` and ``TrainConfig`` call this)."""
-        if self.challenger_selection == "disagreement" and self.reward.ensemble_size < 2:
-            raise ValueError(f"challenger_selection='disagreement' needs an ensemble to disagree: "
+        if self.challenger_selection.startswith("disagreement") and self.reward.ensemble_size < 2:
+            raise ValueError(f"challenger_selection={self.challenger_selection!r} needs an ensemble to disagree: "
                              f"reward.ensemble_size must be >= 2, got {self.reward.ensemble_size}")
         if self.reinit_reward_model and self.reward.keep_optimizer:
             warnings.warn("reward.keep_optimizer with reinit_reward_model: each re-initialised model "
@@ -365,7 +374,7 @@ class PreferenceCollector:
             if challenger_id is not None:
                 challenger = self._segments[challenger_id]
             elif self._by_disagreement():
-                challenger = self._draw_disputed(taken)
+                challenger = self._draw_disputed(taken, defender)
             else:
                 challenger = self._draw(taken)
             if challenger is None:
@@ -441,7 +450,7 @@ class PreferenceCollector:
 
     def _by_disagreement(self) -> bool:
         """Whether fresh segments are chosen by ensemble disagreement now (a model exists)."""
-        return self.config.challenger_selection == "disagreement" and self.reward_model_version > 0
+        return self.config.challenger_selection.startswith("disagreement") and self.reward_model_version > 0
 
     def _candidates(self, taken: set[tuple[int, int]], count: int) -> list[Segment]:
         """Up to ``count`` uniform draws, windows new to ``taken`` and distinct."""
@@ -464,19 +473,29 @@ class PreferenceCollector:
             np.stack([s.observations for s in segments]), np.stack([s.actions for s in segments]).astype(np.int64),
             np.stack([s.mask for s in segments]), nxt).astype(np.float64)
 
-    def _draw_disputed(self, taken: set[tuple[int, int]]) -> Segment | None:
-        """The challenger the ensemble disputes most: of ``disagreement_candidates`` uniform
-        windows, the one with the largest std of its predicted return over the members."""
+    def _draw_disputed(self, taken: set[tuple[int, int]], defender: Segment) -> Segment | None:
+        """The challenger the ensemble disputes most, of ``disagreement_candidates`` uniform
+        windows: by the std over the members of its predicted return (``disagreement``), of
+        P(it beats ``defender``) (``disagreement_pref``) or of R_c - R_d (``disagreement_logit``)."""
         found = self._candidates(taken, self.config.disagreement_candidates)
-        returns = self._member_returns(found) if len(found) > 1 else None
-        if returns is None:
+        if len(found) < 2:
             return found[0] if found else None
-        return found[int(np.argmax(returns.std(0)))]
+        selection = self.config.challenger_selection
+        returns = self._member_returns(found if selection == "disagreement" else [*found, defender])
+        if returns is None:
+            return found[0]
+        if selection == "disagreement":
+            score = returns.std(0)
+        else:
+            diff = returns[:, :-1] - returns[:, -1:]  # [k, candidates]: R_c - R_d per member
+            score = (_sigmoid(diff) if selection == "disagreement_pref" else diff).std(0)
+        return found[int(np.argmax(score))]
 
     def _draw_disputed_pair(self, taken: set[tuple[int, int]]) -> tuple[Segment, Segment] | None:
         """Two fresh segments as B-Pref's disagreement sampling picks a pair: of
         ``disagreement_candidates`` uniform pairs, the one whose predicted preference
-        probability sigmoid(R_a - R_b) has the largest std over the members."""
+        probability sigmoid(R_a - R_b) has the largest std over the members (of R_a - R_b
+        itself with ``disagreement_logit``)."""
         found = self._candidates(taken, 2 * self.config.disagreement_candidates)
         n_pairs = len(found) // 2
         if n_pairs == 0:
@@ -484,8 +503,9 @@ class PreferenceCollector:
         returns = self._member_returns(found[: 2 * n_pairs]) if n_pairs > 1 else None
         best = 0
         if returns is not None:
-            prob = 0.5 * (1.0 + np.tanh(0.5 * (returns[:, 0::2] - returns[:, 1::2])))  # sigmoid
-            best = int(np.argmax(prob.std(0)))
+            diff = returns[:, 0::2] - returns[:, 1::2]
+            score = diff if self.config.challenger_selection == "disagreement_logit" else _sigmoid(diff)
+            best = int(np.argmax(score.std(0)))
         return found[2 * best], found[2 * best + 1]
 
     # ------------------------------------------------------------------ answers

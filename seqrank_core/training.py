@@ -134,11 +134,13 @@ class TrainConfig:
     """The DQN learns only from a reward model trained on at least this many answers (0: from
     the first model; ``seqrank_core.learner.LearnerConfig.min_reward_answers``)."""
     challenger_selection: str = "uniform"
-    """``uniform`` (the paper's) or ``disagreement``: the challenger the reward-model ensemble
-    disputes most of ``disagreement_candidates`` draws (needs ``--reward-model-ensemble-size`` >= 2;
-    ``CollectorConfig.challenger_selection``)."""
+    """``uniform`` (the paper's), or the challenger the reward-model ensemble disputes most of
+    ``disagreement_candidates`` draws: ``disagreement`` (its return), ``disagreement_pref`` (its
+    preference probability against the defender, B-Pref) or ``disagreement_logit`` (its return
+    difference to the defender, imitation); needs ``--reward-model-ensemble-size`` >= 2
+    (``CollectorConfig.challenger_selection``)."""
     disagreement_candidates: int = 10
-    """Candidates per query of ``challenger_selection=disagreement``."""
+    """Candidates per query of a ``disagreement*`` challenger selection."""
     pessimism_beta: float = 0.0
     """Relabel the DQN replay with mean - beta * std over the reward ensemble's members (0: the
     mean; ``seqrank_core.learner.LearnerConfig.pessimism_beta``)."""

@@ -41,7 +41,9 @@ segments with its training pairs).
 ``--variants`` names reward-model and collector settings compared on the same protocol
 (``VARIANTS``): ``base`` (the shipped: one model, uniform challengers, a fresh Adam and a refitted
 normalisation per training), ``ens3`` (an ensemble of 3), ``ens3_disagree`` (3 members and the
-challenger chosen by their disagreement, ``challenger_selection='disagreement'``), ``keepopt``
+challenger chosen by their disagreement, ``challenger_selection='disagreement'``), ``ens3_pref``
+and ``ens3_logit`` (the same, scored on the comparison against the defender: B-Pref's std of the
+preference probability, imitation's std of the return difference), ``keepopt``
 (``keep_optimizer``: one Adam over the run), ``norm_first`` (``normalization='first_train'``),
 ``confirm25``/``confirm50`` (a quarter or half of the answers held and re-asked,
 ``confirm_fraction``; the confirmations count against the same answer budget), ``robust10``
@@ -88,6 +90,8 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "base": ({}, {}),
     "ens3": ({}, {"ensemble_size": 3}),
     "ens3_disagree": ({"challenger_selection": "disagreement"}, {"ensemble_size": 3}),
+    "ens3_pref": ({"challenger_selection": "disagreement_pref"}, {"ensemble_size": 3}),
+    "ens3_logit": ({"challenger_selection": "disagreement_logit"}, {"ensemble_size": 3}),
     "keepopt": ({}, {"keep_optimizer": True}),
     "norm_first": ({}, {"normalization": "first_train"}),
     "ens3_keep_norm": ({}, {"ensemble_size": 3, "keep_optimizer": True, "normalization": "first_train"}),

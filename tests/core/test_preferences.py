@@ -301,6 +301,8 @@ def test_disagreement_needs_an_ensemble_and_valid_counts() -> None:
     lone = CollectorConfig(challenger_selection="disagreement")  # a node sets reward.* after the rest
     with pytest.raises(ValueError, match="ensemble_size must be >= 2, got 1"):
         PreferenceCollector(OBS_DIM, 8, lone)
+    with pytest.raises(ValueError, match="'disagreement_pref' needs an ensemble"):
+        PreferenceCollector(OBS_DIM, 8, CollectorConfig(challenger_selection="disagreement_pref"))
     PreferenceCollector(OBS_DIM, 8, CollectorConfig(challenger_selection="disagreement",
                                                     reward=RewardModelConfig(hidden=8, ensemble_size=2)))
     with pytest.raises(ValueError, match="challenger_selection must be one of"):
@@ -310,9 +312,11 @@ def test_disagreement_needs_an_ensemble_and_valid_counts() -> None:
                         reward=RewardModelConfig(ensemble_size=2))
 
 
+@pytest.mark.parametrize("selection", ["disagreement", "disagreement_pref", "disagreement_logit"])
 @pytest.mark.parametrize("method", ["pairwise", "sequential", "root", "insertion"])
-def test_disagreement_picks_the_most_disputed_challenger_and_is_uniform_before_a_model(method: str) -> None:
-    uniform, disputed = _disputed(method, "uniform"), _disputed(method, "disagreement")
+def test_disagreement_picks_the_most_disputed_challenger_and_is_uniform_before_a_model(
+        method: str, selection: str) -> None:
+    uniform, disputed = _disputed(method, "uniform"), _disputed(method, selection)
     teacher, rng_u, rng_d = make_teacher("oracle"), np.random.default_rng(7), np.random.default_rng(7)
     for _ in range(5):  # the first session: no model yet, so the very same queries
         qu, qd = uniform.get_query(), disputed.get_query()
@@ -339,12 +343,18 @@ def test_disagreement_picks_the_most_disputed_challenger_and_is_uniform_before_a
             if disputed.method.defender() is None:
                 # two fresh segments: the pair whose preference probability is most disputed
                 assert len(found) == 8
-                prob = 1 / (1 + np.exp(-(returns[:, 0::2] - returns[:, 1::2])))
-                best = int(np.argmax(prob.std(0)))
+                diff = returns[:, 0::2] - returns[:, 1::2]
+                score = diff if selection == "disagreement_logit" else 1 / (1 + np.exp(-diff))
+                best = int(np.argmax(score.std(0)))
                 assert {d.segment_id, ch.segment_id} == {found[2 * best].segment_id, found[2 * best + 1].segment_id}
             else:
                 assert len(found) == 4
-                assert ch.segment_id == found[int(np.argmax(returns.std(0)))].segment_id
+                if selection == "disagreement":  # the challenger's own return
+                    score = returns.std(0)
+                else:  # the comparison it is asked: against its defender d
+                    diff = returns - _return_std(disputed, [d])
+                    score = (diff if selection == "disagreement_logit" else 1 / (1 + np.exp(-diff))).std(0)
+                assert ch.segment_id == found[int(np.argmax(score))].segment_id
         else:
             assert method == "insertion"  # only a pinned challenger is not drawn
         disputed.submit(q.query_id, teacher.answer(q.left, q.right, rng_d))
