@@ -13,7 +13,7 @@ one change; every run is one ``seqrank train`` subprocess (``--init``). Success 
 greedy evaluation over ``--episodes`` fixed start states (seed 1,000,000 + 1,000 x seed), and the
 zero-shot row evaluates the checkpoint on the same start states, so each seed's gain is paired.
 Prints per variant the per-seed success, mean ± std and the mean paired gain over zero-shot;
-writes ``finetune.json`` into ``--results``. A script with printed figures, not a timed assert.
+writes ``finetune.json`` (``finetune_TAG.json`` with ``--tag``) into ``--results``. A script with printed figures, not a timed assert.
 """
 
 from __future__ import annotations
@@ -71,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--extra-args", default="", help="more `seqrank train` flags for every run")
     parser.add_argument("--work", type=Path, default=ROOT / "runs" / "bench_finetune")
     parser.add_argument("--results", type=Path, default=ROOT / "tests" / "benchmarks" / "results")
+    parser.add_argument("--tag", default="", help="suffix of the JSON file name (finetune_TAG.json)")
     args = parser.parse_args(argv)
     extra = shlex.split(args.extra_args)
     t0 = time.perf_counter()
@@ -100,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         stat = f"{v.mean():.2f} ± {v.std():.2f}" if len(v) else "-"
         print(f"{row['variant']:<11} {per_seed:<34} {stat:>12} {gain:>7}  {row['change']}")
     args.results.mkdir(parents=True, exist_ok=True)
-    out = args.results / "finetune.json"
+    out = args.results / f"finetune{'_' + args.tag if args.tag else ''}.json"
     out.write_text(json.dumps({"checkpoint": CHECKPOINT.name, "steps": args.steps, "episodes": args.episodes,
                                "seeds": args.seeds, "base_args": BASE_ARGS, "extra_args": args.extra_args,
                                "rows": rows}, indent=1))
