@@ -23,6 +23,7 @@ SUMMARIES = {
               "seeds (hours on 2 cores; --reuse resumes)",
     "throughput": "actions/s in-process and over ROS, planning, reward-model and DQN updates, peak memory per node",
     "train": "true reward vs RLHF (root) over seeds, 20k steps each",
+    "gap": "zero-shot success of a pre-trained policy under 13 candidate sim-to-real shifts (a few minutes)",
     "finetune": "fine-tuning settings (gate, epsilon, lr, warm start, ensemble, pessimism) on the demo policy, "
                 "which has a gap on real (5 seeds, ~15 min)",
     "reward_learning": "what 200/400/800 answers buy the reward model: accuracy, ordinary pairs, bits per answer, "
