@@ -66,6 +66,24 @@ def test_bench_train_tiny(tmp_path: Path) -> None:
     assert (tmp_path / "results" / "bench_train.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_bench_finetune_tiny(tmp_path: Path) -> None:
+    extra = "--dqn-learning-starts 10 --dqn-batch-size 8 --feedback-start 10 --feedback-interval 10"
+    out = _bench("finetune", "--seeds", "0", "--variants", "base", "--steps", "30", "--episodes", "2",
+                 "--parallel", "1", "--extra-args", extra, "--work", str(tmp_path / "work"),
+                 "--results", str(tmp_path / "results"))
+    rows = {r["variant"]: r for r in json.loads((tmp_path / "results" / "finetune.json").read_text())["rows"]}
+    assert set(rows) == {"zero-shot", "base"} and len(rows["base"]["success"]) == 1
+    assert 0.0 <= rows["base"]["success"][0] <= 1.0 and "gain" in out
+
+
+def test_bench_gap_tiny(tmp_path: Path) -> None:
+    out = _bench("gap", "--checkpoint", str(ROOT / "checkpoints" / "demo_nominal.pt"), "--profiles", "nominal",
+                 "real_offset3", "--episodes", "1", "--results", str(tmp_path))
+    rows = json.loads((tmp_path / "gap.json").read_text())["rows"]
+    assert [r["profile"] for r in rows] == ["nominal", "real_offset3"]
+    assert rows[1]["fields"]["obs_offset_xy"] == [0.03, 0.0] and "success" in out
+
+
 def test_bench_ros_loop_tiny(tmp_path: Path, ros_env: dict[str, str]) -> None:
     _bench("ros_loop", "--seconds", "4", "--warmup", "3", "--pushes", "3", "--actions", "10",
            "--json-out", str(tmp_path / "loop.json"), env=ros_env)
