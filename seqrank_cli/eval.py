@@ -33,9 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def evaluate_checkpoint(checkpoint, profile: str, episodes: int, seed: int) -> dict:
+def evaluate_checkpoint(checkpoint, profile, episodes: int, seed: int) -> dict:
     """Greedy success rate, mean true return and mean length of the DQN in ``checkpoint`` on
-    ``profile``, episode i from ``reset(seed=seed + i)`` (what `seqrank eval` prints, and what
+    ``profile`` (a profile name or a ``sim.profiles.Profile``), episode i from ``reset(seed=seed + i)`` (what `seqrank eval` prints, and what
     `seqrank demo` runs before and after fine-tuning).
 
     Raises:

@@ -27,6 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from seqrank_cli.eval import evaluate_checkpoint  # noqa: E402
 from sim.profiles import NOMINAL, REAL, SHIFTED, Profile  # noqa: E402
 
 _R = dataclasses.replace
@@ -56,27 +57,6 @@ CANDIDATES: dict[str, tuple[Profile, str]] = {
 }
 
 
-def evaluate_on(checkpoint: Path, profile: Profile, episodes: int, seed: int) -> dict[str, float]:
-    """Greedy success, mean length and true return of the checkpoint's DQN on ``profile``,
-    episode i from reset seed ``seed + i``."""
-    import torch
-
-    from seqrank_core.dqn import DQNAgent, DQNConfig, read_dqn_state
-    from seqrank_core.training import evaluate
-    from sim import make_env
-
-    torch.set_num_threads(1)
-    state = read_dqn_state(checkpoint)
-    env = make_env(profile=profile, seed=seed)
-    agent = DQNAgent(int(env.observation_space.shape[0]), int(env.action_space.n),
-                     DQNConfig(hidden_sizes=tuple(state["config"]["hidden_sizes"])))
-    agent.load_state_dict(state, load_replay=False, load_optimizer=False)
-    try:
-        return evaluate(agent, env, episodes, seed)
-    finally:
-        env.close()
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, default=ROOT / "runs" / "bench_train" / "true_s0" / "checkpoint.pt")
@@ -94,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.profiles:
         profile, change = CANDIDATES[name]
         t0 = time.perf_counter()
-        r = evaluate_on(args.checkpoint, profile, args.episodes, args.seed)
+        r = evaluate_checkpoint(args.checkpoint, profile, args.episodes, args.seed)
         rows.append({"profile": name, "change": change, "wall_s": time.perf_counter() - t0,
                      **{k: float(v) for k, v in r.items()}, "fields": dataclasses.asdict(profile)})
         print(f"{name:<15} {r['success_rate']:>8.2f} {r['mean_length']:>7.1f} {r['mean_true_return']:>7.2f}  {change}",
