@@ -61,8 +61,12 @@ __all__ = [
 CHALLENGER_SELECTIONS = ("uniform", "disagreement", "disagreement_pref", "disagreement_logit")
 
 
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + np.tanh(0.5 * x))
+def _dispute(diff: np.ndarray, selection: str) -> np.ndarray:
+    """Per candidate, how much the members disagree on a comparison, from ``diff`` = R_a - R_b
+    ([members, candidates]): the std of R_a - R_b itself (``disagreement_logit``) or of the
+    preference probability sigmoid(R_a - R_b) (otherwise, B-Pref's measure)."""
+    score = diff if selection == "disagreement_logit" else 0.5 * (1.0 + np.tanh(0.5 * diff))
+    return score.std(0)
 
 
 @dataclass(frozen=True)
@@ -484,11 +488,8 @@ class PreferenceCollector:
         returns = self._member_returns(found if selection == "disagreement" else [*found, defender])
         if returns is None:
             return found[0]
-        if selection == "disagreement":
-            score = returns.std(0)
-        else:
-            diff = returns[:, :-1] - returns[:, -1:]  # [k, candidates]: R_c - R_d per member
-            score = (_sigmoid(diff) if selection == "disagreement_pref" else diff).std(0)
+        score = (returns.std(0) if selection == "disagreement"
+                 else _dispute(returns[:, :-1] - returns[:, -1:], selection))  # R_c - R_d per member
         return found[int(np.argmax(score))]
 
     def _draw_disputed_pair(self, taken: set[tuple[int, int]]) -> tuple[Segment, Segment] | None:
@@ -503,9 +504,7 @@ class PreferenceCollector:
         returns = self._member_returns(found[: 2 * n_pairs]) if n_pairs > 1 else None
         best = 0
         if returns is not None:
-            diff = returns[:, 0::2] - returns[:, 1::2]
-            score = diff if self.config.challenger_selection == "disagreement_logit" else _sigmoid(diff)
-            best = int(np.argmax(score.std(0)))
+            best = int(np.argmax(_dispute(returns[:, 0::2] - returns[:, 1::2], self.config.challenger_selection)))
         return found[2 * best], found[2 * best + 1]
 
     # ------------------------------------------------------------------ answers
