@@ -28,6 +28,20 @@ from seqrank_core.robot import (
 #: Tool0 z axis when "pointing down", in ``base`` (and in the URDF world: both share z).
 TOOL_DOWN = np.array([0.0, 0.0, -1.0])
 _EYE5 = np.eye(5)
+#: Beyond this distance from the shoulder-lift axis [m] no tool-down pose exists
+#: (upper arm 0.425 + forearm 0.392 + wrist offsets); used to fail fast on far targets.
+_MAX_REACH = 0.95
+#: Convergence threshold of the knot solves along a line [m, rad]: 0.1 mm and 0.006 degrees,
+#: 25 times inside the planner's 2.5 mm check of the path between knots. From the first-order
+#: guess one DLS step lands at about 30 um, so knots stop there instead of taking a further
+#: step to 1e-6.
+_KNOT_TOLERANCE = 1e-4
+
+
+class UnreachableError(ValueError):
+    """A requested pose or push cannot be realised by the arm; nothing was moved."""
+
+
 try:  # the gufunc behind np.linalg.solve, without its Python wrapper (a quarter of the time on 5x5)
     from numpy.linalg._umath_linalg import solve1 as _gufunc_solve1
 except ImportError:  # pragma: no cover - another numpy layout
@@ -47,20 +61,6 @@ def _solve5(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if not math.isfinite(float(x @ x)):
         raise UnreachableError("singular task Jacobian (the arm is at a kinematic singularity)")
     return x
-
-
-#: Beyond this distance from the shoulder-lift axis [m] no tool-down pose exists
-#: (upper arm 0.425 + forearm 0.392 + wrist offsets); used to fail fast on far targets.
-_MAX_REACH = 0.95
-#: Convergence threshold of the knot solves along a line [m, rad]: 0.1 mm and 0.006 degrees,
-#: 25 times inside the planner's 2.5 mm check of the path between knots. From the first-order
-#: guess one DLS step lands at about 30 um, so knots stop there instead of taking a further
-#: step to 1e-6.
-_KNOT_TOLERANCE = 1e-4
-
-
-class UnreachableError(ValueError):
-    """A requested pose or push cannot be realised by the arm; nothing was moved."""
 
 
 class Ur5Kinematics:
