@@ -173,6 +173,13 @@ class TrainConfig:
     (the two cores overlap). The DQN step of transition t then follows the action of step t+1: a
     policy one gradient step older than in process (``--env-worker false``: strictly sequential, as the
     policy node acts)."""
+    envs: int = 1
+    """Training envs stepped side by side, each in its own worker process (with ``env_worker``),
+    as ``seqrank up --arms K`` runs K arms for one policy: each round the learner acts on every
+    env, their pushes run in parallel (one core each) and their transitions are observed in env
+    order, so ``steps`` counts transitions of all envs together. Env 0 is the one-env run's env;
+    env k > 0 gets its own seed. Episodes of the envs interleave in the preference replay, as
+    the arms' do in the preference node."""
     dqn: DQNConfig = field(default_factory=DQNConfig)
     """DQN hyper-parameters (CLI: ``--dqn-*``)."""
     reward_model: RewardModelConfig = field(default_factory=lambda: RewardModelConfig(inputs="potential"))
@@ -197,7 +204,7 @@ class TrainConfig:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         for name in ("feedback_interval", "answers_per_session", "max_episode_steps", "success_window",
-                     "eval_episodes", "final_eval_episodes", "torch_threads"):
+                     "eval_episodes", "final_eval_episodes", "torch_threads", "envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         if self.init_reward_model and not (self.init and self.reward == "learned"):
@@ -445,24 +452,56 @@ class _EnvProxy:
             raise error
         return reply
 
-    def reset(self, **kwargs: Any) -> Any:
+    def reset_async(self, **kwargs: Any) -> None:
         self._send("reset", kwargs)
-        return self._receive()
 
     def step_async(self, action: int) -> None:
         self._send("step", int(action))
 
-    def step_wait(self) -> Any:
+    def wait(self) -> Any:
+        """The result of the last ``reset_async`` or ``step_async``."""
         return self._receive()
+
+    def reset(self, **kwargs: Any) -> Any:
+        self.reset_async(**kwargs)
+        return self.wait()
 
     def step(self, action: int) -> Any:
         self.step_async(action)
-        return self.step_wait()
+        return self.wait()
 
     def close(self) -> None:
         if self._proc is not None:
             _stop_worker(self._proc, self._commands, self._results)
             self._proc = None
+
+
+class _InlineEnv:
+    """An env in this process behind :class:`_EnvProxy`'s calls (``env_worker=False``): the
+    ``*_async`` calls run the env at once and ``wait`` hands their result over."""
+
+    def __init__(self, env: Any) -> None:
+        self._env, self._result = env, None
+        self.observation_space, self.action_space = env.observation_space, env.action_space
+
+    def reset_async(self, **kwargs: Any) -> None:
+        self._result = self._env.reset(**kwargs)
+
+    def step_async(self, action: int) -> None:
+        self._result = self._env.step(int(action))
+
+    def wait(self) -> Any:
+        result, self._result = self._result, None
+        return result
+
+    def close(self) -> None:
+        self._env.close()
+
+
+def env_seed(seed: int, index: int) -> int:
+    """The seed of a run's training env ``index`` (``TrainConfig.envs``): the run's seed for
+    env 0, so that one env is the one-env run, and a seed of its own for every other."""
+    return seed if index == 0 else int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
 class _Evaluations:
@@ -664,13 +703,17 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
     seeds = np.random.SeedSequence(config.seed).spawn(3)
     agent_rng, collector_rng, teacher_rng = (np.random.default_rng(s) for s in seeds)
 
-    env = (_EnvProxy(env_factory, config.profile, config.seed) if config.env_worker
-           else env_factory(profile=config.profile, seed=config.seed))
     overlap = config.env_worker
-    evaluations = _Evaluations(min(config.eval_workers, 1), env_factory, config.profile, config.seed + 1)
+    envs: list[Any] = []
+    evaluations = None
     try:
+        for k in range(config.envs):
+            seed_k = env_seed(config.seed, k)
+            envs.append(_EnvProxy(env_factory, config.profile, seed_k) if overlap
+                        else _InlineEnv(env_factory(profile=config.profile, seed=seed_k)))
+        evaluations = _Evaluations(min(config.eval_workers, 1), env_factory, config.profile, config.seed + 1)
         eval_seed = eval_base_seed(config.seed)
-        obs_dim, n_actions = int(env.observation_space.shape[0]), int(env.action_space.n)
+        obs_dim, n_actions = int(envs[0].observation_space.shape[0]), int(envs[0].action_space.n)
 
         dqn_config, init_state = config.dqn, None
         if config.init:
@@ -707,85 +750,110 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
         timing = metrics["timing"] = {"env_s": 0.0, "dqn_s": 0.0, "feedback_s": 0.0, "eval_s": 0.0}
         recent = deque(maxlen=config.success_window)
         answers, pairs, heldout = 0, 0, math.nan
-        episode, ep_step, ep_return = 0, 0, 0.0
+        # Per env: its observation, the id of its running episode (ids in order of start, so one
+        # env numbers its episodes 0, 1, 2, ...), the step within it and its true return so far.
+        n_envs = len(envs)
+        episode_ids, next_episode = list(range(n_envs)), n_envs
+        ep_steps, ep_returns = [0] * n_envs, [0.0] * n_envs
+        episode = 0  # episodes finished
         start = time.perf_counter()
-        obs, _ = env.reset(seed=config.seed)
-        update_due = False
+        for k, env in enumerate(envs):
+            env.reset_async(seed=env_seed(config.seed, k))
+        observations = [env.wait()[0] for env in envs]
+        updates_due = 0
         bar = tqdm(total=config.steps, disable=not progress, dynamic_ncols=True, mininterval=0.5,
                    desc=f"train {config.reward}/{config.method}")
 
-        for step in range(1, config.steps + 1):
-            # 1. act, push, store, learn (the learner's own rule for when the DQN may learn).
+        step = 0
+        while step < config.steps:
+            # 1. act on every env, push (in parallel with workers), and take the gradient steps
+            # due from the previous round beside the pushes.
             t0 = time.perf_counter()
-            action = learner.act(obs)
-            if overlap:
-                env.step_async(action)
-                if update_due:  # the previous transition's gradient step, beside the push
-                    learner.learn()
-                    update_due = False
-                next_obs, _, terminated, truncated, info = env.step_wait()
-            else:
-                next_obs, _, terminated, truncated, info = env.step(action)
-            t1 = time.perf_counter()
-            true_reward = float(info["true_reward"])
-            update_due = learner.observe(obs, action, next_obs, terminated, true_reward,
-                                         defer_update=overlap).update_due
-            t2 = time.perf_counter()
-            ep_step, ep_return = ep_step + 1, ep_return + true_reward
-            # 2. the step reaches the preference service, as /policy/transition does.
-            if learned:
-                service.add_transition(episode, ep_step - 1, obs, action, true_reward, next_obs=next_obs,
-                                       terminated=terminated, truncated=truncated)
-            obs = next_obs
-            if terminated or truncated:
-                returns.add(ep_return)
-                recent.append(bool(info["success"]))
-                for key, value in (("step", step), ("success", bool(info["success"])), ("true_return", ep_return),
-                                   ("length", ep_step), ("answers", answers), ("pairs", pairs),
-                                   ("reward_model_version", learner.reward_model_version),
-                                   ("reward_heldout_accuracy", heldout)):
-                    metrics["episodes"][key].append(value)
-                episode, ep_step, ep_return = episode + 1, 0, 0.0
-                obs, _ = env.reset()
-                bar.set_postfix(success=f"{np.mean(recent):.2f}", answers=answers, pairs=pairs, refresh=False)
+            active = range(min(n_envs, config.steps - step))
+            actions = [learner.act(observations[k]) for k in active]
+            for k in active:
+                envs[k].step_async(actions[k])
+            while updates_due:
+                learner.learn()
+                updates_due -= 1
+            results = [envs[k].wait() for k in active]
+            timing["env_s"] += time.perf_counter() - t0
+            resetting = []
+            for k in active:
+                step += 1
+                obs = observations[k]
+                t1 = time.perf_counter()
+                next_obs, _, terminated, truncated, info = results[k]
+                true_reward = float(info["true_reward"])
+                # store and learn (the learner's own rule for when the DQN may learn).
+                updates_due += learner.observe(obs, actions[k], next_obs, terminated, true_reward,
+                                               defer_update=overlap).update_due
+                t2 = time.perf_counter()
+                ep_steps[k], ep_returns[k] = ep_steps[k] + 1, ep_returns[k] + true_reward
+                # 2. the step reaches the preference service, as /policy/transition does.
+                if learned:
+                    service.add_transition(episode_ids[k], ep_steps[k] - 1, obs, actions[k], true_reward,
+                                           next_obs=next_obs, terminated=terminated, truncated=truncated)
+                observations[k] = next_obs
+                if terminated or truncated:
+                    returns.add(ep_returns[k])
+                    recent.append(bool(info["success"]))
+                    for key, value in (("step", step), ("success", bool(info["success"])),
+                                       ("true_return", ep_returns[k]), ("length", ep_steps[k]),
+                                       ("answers", answers), ("pairs", pairs),
+                                       ("reward_model_version", learner.reward_model_version),
+                                       ("reward_heldout_accuracy", heldout)):
+                        metrics["episodes"][key].append(value)
+                    episode += 1
+                    episode_ids[k], next_episode = next_episode, next_episode + 1
+                    ep_steps[k], ep_returns[k] = 0, 0.0
+                    envs[k].reset_async()  # beside the feedback below; collected before acting
+                    resetting.append(k)
+                    bar.set_postfix(success=f"{np.mean(recent):.2f}", answers=answers, pairs=pairs, refresh=False)
 
-            # 3. the teacher answers every query the service's schedule offers now; 4. a new
-            # reward model relabels the replay, as /reward_model does in the policy node.
-            if learned:
-                while (query := service.get_query()[0]) is not None:  # as the teacher node: margin, answer
-                    returns.apply(teacher, query.left.length, config.max_episode_steps)
-                    result = service.submit(query.query_id, teacher.answer(query.left, query.right, teacher_rng),
-                                            f"teacher:{teacher.name}")
-                    assert result.accepted, result.message  # the trainer only answers the pending query
-                if service.reward_model_version != learner.reward_model_version:
-                    status = service.status()
-                    answers, pairs, heldout = status.feedback_count, status.pair_count, status.heldout_accuracy
-                    update = learner.set_reward_model(service.reward_model, service.reward_model_version,
-                                                  service.reward_model_answers)
-                    metrics["reward_updates"].append({
-                        "step": step, "version": learner.reward_model_version, "answers": answers, "pairs": pairs,
-                        "train_accuracy": status.train_accuracy, "heldout_accuracy": heldout, **update})
-                    bar.set_postfix(success=f"{np.mean(recent) if recent else 0:.2f}", answers=answers,
-                                    pairs=pairs, refresh=False)
-                elif service.collector.feedback_count != answers:
-                    answers, pairs = service.collector.feedback_count, service.collector.pair_count
-            t4 = time.perf_counter()
-            if on_step is not None:
-                on_step(step, learner, service)
-            if config.eval_interval and step % config.eval_interval == 0 and step < config.steps:
-                evaluations.submit(step, agent, config.eval_episodes, eval_seed)
-            if config.checkpoint_interval and step % config.checkpoint_interval == 0 and step < config.steps:
-                metrics["evaluations"] = list(evaluations.collect())
-                _save_checkpoint(out / "checkpoints" / f"step_{step:06d}.pt", agent, collector, config, step, metrics)
-            t5 = time.perf_counter()
-            timing["env_s"] += t1 - t0
-            timing["dqn_s"] += t2 - t1
-            timing["feedback_s"] += t4 - t2
-            timing["eval_s"] += t5 - t4
-            bar.update(1)
+                # 3. the teacher answers every query the service's schedule offers now; 4. a new
+                # reward model relabels the replay, as /reward_model does in the policy node.
+                if learned:
+                    while (query := service.get_query()[0]) is not None:  # as the teacher node: margin, answer
+                        returns.apply(teacher, query.left.length, config.max_episode_steps)
+                        result = service.submit(query.query_id, teacher.answer(query.left, query.right, teacher_rng),
+                                                f"teacher:{teacher.name}")
+                        assert result.accepted, result.message  # the trainer only answers the pending query
+                    if service.reward_model_version != learner.reward_model_version:
+                        status = service.status()
+                        answers, pairs, heldout = status.feedback_count, status.pair_count, status.heldout_accuracy
+                        update = learner.set_reward_model(service.reward_model, service.reward_model_version,
+                                                          service.reward_model_answers)
+                        metrics["reward_updates"].append({
+                            "step": step, "version": learner.reward_model_version, "answers": answers,
+                            "pairs": pairs, "train_accuracy": status.train_accuracy, "heldout_accuracy": heldout,
+                            **update})
+                        bar.set_postfix(success=f"{np.mean(recent) if recent else 0:.2f}", answers=answers,
+                                        pairs=pairs, refresh=False)
+                    elif service.collector.feedback_count != answers:
+                        answers, pairs = service.collector.feedback_count, service.collector.pair_count
+                t4 = time.perf_counter()
+                if on_step is not None:
+                    on_step(step, learner, service)
+                if config.eval_interval and step % config.eval_interval == 0 and step < config.steps:
+                    evaluations.submit(step, agent, config.eval_episodes, eval_seed)
+                if config.checkpoint_interval and step % config.checkpoint_interval == 0 and step < config.steps:
+                    metrics["evaluations"] = list(evaluations.collect())
+                    _save_checkpoint(out / "checkpoints" / f"step_{step:06d}.pt", agent, collector, config, step,
+                                     metrics)
+                t5 = time.perf_counter()
+                timing["dqn_s"] += t2 - t1
+                timing["feedback_s"] += t4 - t2
+                timing["eval_s"] += t5 - t4
+                bar.update(1)
+            t0 = time.perf_counter()
+            for k in resetting:
+                observations[k] = envs[k].wait()[0]
+            timing["env_s"] += time.perf_counter() - t0
         bar.close()
-        if update_due:  # the last transition's deferred gradient step
+        while updates_due:  # the last round's deferred gradient steps
             learner.learn()
+            updates_due -= 1
 
         t0 = time.perf_counter()
         evaluations.submit(config.steps, agent, config.final_eval_episodes, eval_seed)
@@ -814,8 +882,10 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
         write_learning_curve(metrics, out / "learning_curve.png")
         if service is not None:
             service.close()
-    finally:
-        evaluations.close()  # no worker outlives the run, also when it fails
-        env.close()
+    finally:  # no worker outlives the run, also when it fails
+        if evaluations is not None:
+            evaluations.close()
+        for env in envs:
+            env.close()
     return metrics
 

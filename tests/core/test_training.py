@@ -289,6 +289,40 @@ def test_the_env_worker_runs_the_same_pushes(tmp_path: Path) -> None:
     assert learning["summary"]["final_success_rate"] >= 0.5
 
 
+def test_two_envs_side_by_side_run_the_same_pushes_in_workers_and_in_process(tmp_path: Path) -> None:
+    """``envs=2``: the two envs in their workers make exactly the episodes of the two envs in
+    process; both envs' episodes reach the metrics and the preference replay, interleaved, under
+    ids of their own; ``steps`` counts the transitions of both."""
+    common = dict(steps=301, envs=2, eval_interval=0, checkpoint_interval=0,
+                  dqn=dataclasses.replace(_SMALL_DQN, learning_starts=10_000))
+    seen: dict[str, Any] = {}
+
+    def look(step: int, learner: Any, service: Any) -> None:
+        seen["steps"], seen["episodes"] = step, set(service.collector.replay._episodes)
+
+    inline = train(_config(tmp_path / "a", env_worker=False, **common), env_factory=PointPushEnv,
+                   progress=False, on_step=look)
+    worker = train(_config(tmp_path / "b", env_worker=True, **common), env_factory=PointPushEnv, progress=False)
+    assert worker["episodes"] == inline["episodes"]
+    ends = inline["episodes"]["step"]
+    assert seen["steps"] == 301 and len(ends) >= 6 and ends == sorted(ends)
+    # Both envs ran, side by side: their 50-step episodes end one transition apart, and the
+    # 301st transition (a last round of one env) opened episode 6 of env 0. The replay holds every
+    # episode under the id of its start.
+    assert ends[:2] == [99, 100] and sum(inline["episodes"]["length"]) == 300
+    assert seen["episodes"] == set(range(len(ends) + 1))
+    # Sessions follow the transitions of both envs: at 100, 200 and 300, 5 answers each.
+    assert inline["summary"]["answers"] == 15
+
+
+def test_two_envs_learn_the_task(tmp_path: Path) -> None:
+    learning = train(_config(tmp_path, env_worker=True, envs=2, reward="true", steps=900), env_factory=PointPushEnv,
+                     progress=False)
+    assert learning["summary"]["final_success_rate"] >= 0.5
+    with pytest.raises(ValueError, match="envs"):
+        _config(tmp_path, envs=0)
+
+
 def test_a_run_with_confirming_re_asks_and_a_carried_bounded_list(tmp_path: Path) -> None:
     """``--confirm-fraction`` and ``--insertion-max-list`` reach the collector; the loop answers
     the confirming queries like any other, sessions keep their N answers and the budget holds."""
