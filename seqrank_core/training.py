@@ -175,11 +175,12 @@ class TrainConfig:
     policy node acts)."""
     envs: int = 1
     """Training envs stepped side by side, each in its own worker process (with ``env_worker``),
-    as ``seqrank up --arms K`` runs K arms for one policy: each round the learner acts on every
-    env, their pushes run in parallel (one core each) and their transitions are observed in env
-    order, so ``steps`` counts transitions of all envs together. Env 0 is the one-env run's env;
-    env k > 0 gets its own seed. Episodes of the envs interleave in the preference replay, as
-    the arms' do in the preference node."""
+    as ``seqrank up --arms K`` runs K arms for one policy. Their pushes run in parallel (one core
+    each); the learner takes the envs' transitions in turn (0, 1, ..., K-1, 0, ...) and acts on
+    each env again as soon as its transition is in, so ``steps`` counts the transitions of all
+    envs together and a run is the same in workers and in process. Env 0 is the one-env run's
+    env; env k > 0 gets a seed of its own. The envs' episodes interleave in the preference
+    replay, as the arms' do in the preference node."""
     dqn: DQNConfig = field(default_factory=DQNConfig)
     """DQN hyper-parameters (CLI: ``--dqn-*``)."""
     reward_model: RewardModelConfig = field(default_factory=lambda: RewardModelConfig(inputs="potential"))
@@ -494,6 +495,9 @@ class _InlineEnv:
         result, self._result = self._result, None
         return result
 
+    def reset(self, **kwargs: Any) -> Any:
+        return self._env.reset(**kwargs)
+
     def close(self) -> None:
         self._env.close()
 
@@ -760,100 +764,100 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
         for k, env in enumerate(envs):
             env.reset_async(seed=env_seed(config.seed, k))
         observations = [env.wait()[0] for env in envs]
-        updates_due = 0
         bar = tqdm(total=config.steps, disable=not progress, dynamic_ncols=True, mininterval=0.5,
                    desc=f"train {config.reward}/{config.method}")
 
-        step = 0
+        # 1. act and push: every env gets its first action; from then on the envs are served in
+        # turn (env 0, 1, ..., K-1, 0, ...): the trainer takes env k's transition, acts on env k
+        # again at once, and takes the gradient steps due while the pushes run. In-flight pushes
+        # never exceed the run's steps. The order is fixed, so a run is the same in workers and
+        # in process; only the wall time differs.
+        actions: list[int | None] = [None] * n_envs
+        sent = 0
+        for k in range(min(n_envs, config.steps)):
+            actions[k] = learner.act(observations[k])
+            envs[k].step_async(actions[k])
+            sent += 1
+        updates_due, step, k = 0, 0, -1
         while step < config.steps:
-            # 1. act on every env, push (in parallel with workers), and take the gradient steps
-            # due from the previous round beside the pushes.
+            k = (k + 1) % n_envs
             t0 = time.perf_counter()
-            active = range(min(n_envs, config.steps - step))
-            actions = [learner.act(observations[k]) for k in active]
-            for k in active:
+            next_obs, _, terminated, truncated, info = envs[k].wait()
+            t1 = time.perf_counter()
+            step += 1
+            obs, action = observations[k], actions[k]
+            true_reward = float(info["true_reward"])
+            # store and learn (the learner's own rule for when the DQN may learn).
+            updates_due += learner.observe(obs, action, next_obs, terminated, true_reward,
+                                           defer_update=overlap).update_due
+            t2 = time.perf_counter()
+            ep_steps[k], ep_returns[k] = ep_steps[k] + 1, ep_returns[k] + true_reward
+            # 2. the step reaches the preference service, as /policy/transition does.
+            if learned:
+                service.add_transition(episode_ids[k], ep_steps[k] - 1, obs, action, true_reward,
+                                       next_obs=next_obs, terminated=terminated, truncated=truncated)
+            observations[k] = next_obs
+            if terminated or truncated:
+                returns.add(ep_returns[k])
+                recent.append(bool(info["success"]))
+                for key, value in (("step", step), ("success", bool(info["success"])),
+                                   ("true_return", ep_returns[k]), ("length", ep_steps[k]),
+                                   ("answers", answers), ("pairs", pairs),
+                                   ("reward_model_version", learner.reward_model_version),
+                                   ("reward_heldout_accuracy", heldout)):
+                    metrics["episodes"][key].append(value)
+                episode += 1
+                episode_ids[k], next_episode = next_episode, next_episode + 1
+                ep_steps[k], ep_returns[k] = 0, 0.0
+                observations[k], _ = envs[k].reset()  # under a millisecond
+                bar.set_postfix(success=f"{np.mean(recent):.2f}", answers=answers, pairs=pairs, refresh=False)
+
+            # 3. the teacher answers every query the service's schedule offers now; 4. a new
+            # reward model relabels the replay, as /reward_model does in the policy node.
+            if learned:
+                while (query := service.get_query()[0]) is not None:  # as the teacher node: margin, answer
+                    returns.apply(teacher, query.left.length, config.max_episode_steps)
+                    result = service.submit(query.query_id, teacher.answer(query.left, query.right, teacher_rng),
+                                            f"teacher:{teacher.name}")
+                    assert result.accepted, result.message  # the trainer only answers the pending query
+                if service.reward_model_version != learner.reward_model_version:
+                    status = service.status()
+                    answers, pairs, heldout = status.feedback_count, status.pair_count, status.heldout_accuracy
+                    update = learner.set_reward_model(service.reward_model, service.reward_model_version,
+                                                      service.reward_model_answers)
+                    metrics["reward_updates"].append({
+                        "step": step, "version": learner.reward_model_version, "answers": answers,
+                        "pairs": pairs, "train_accuracy": status.train_accuracy, "heldout_accuracy": heldout,
+                        **update})
+                    bar.set_postfix(success=f"{np.mean(recent) if recent else 0:.2f}", answers=answers,
+                                    pairs=pairs, refresh=False)
+                elif service.collector.feedback_count != answers:
+                    answers, pairs = service.collector.feedback_count, service.collector.pair_count
+            t4 = time.perf_counter()
+            if on_step is not None:
+                on_step(step, learner, service)
+            if config.eval_interval and step % config.eval_interval == 0 and step < config.steps:
+                evaluations.submit(step, agent, config.eval_episodes, eval_seed)
+            if config.checkpoint_interval and step % config.checkpoint_interval == 0 and step < config.steps:
+                metrics["evaluations"] = list(evaluations.collect())
+                _save_checkpoint(out / "checkpoints" / f"step_{step:06d}.pt", agent, collector, config, step,
+                                 metrics)
+            t5 = time.perf_counter()
+            # env k's next push, and the gradient steps due beside it.
+            if sent < config.steps:
+                actions[k] = learner.act(observations[k])
                 envs[k].step_async(actions[k])
+                sent += 1
             while updates_due:
                 learner.learn()
                 updates_due -= 1
-            results = [envs[k].wait() for k in active]
-            timing["env_s"] += time.perf_counter() - t0
-            resetting = []
-            for k in active:
-                step += 1
-                obs = observations[k]
-                t1 = time.perf_counter()
-                next_obs, _, terminated, truncated, info = results[k]
-                true_reward = float(info["true_reward"])
-                # store and learn (the learner's own rule for when the DQN may learn).
-                updates_due += learner.observe(obs, actions[k], next_obs, terminated, true_reward,
-                                               defer_update=overlap).update_due
-                t2 = time.perf_counter()
-                ep_steps[k], ep_returns[k] = ep_steps[k] + 1, ep_returns[k] + true_reward
-                # 2. the step reaches the preference service, as /policy/transition does.
-                if learned:
-                    service.add_transition(episode_ids[k], ep_steps[k] - 1, obs, actions[k], true_reward,
-                                           next_obs=next_obs, terminated=terminated, truncated=truncated)
-                observations[k] = next_obs
-                if terminated or truncated:
-                    returns.add(ep_returns[k])
-                    recent.append(bool(info["success"]))
-                    for key, value in (("step", step), ("success", bool(info["success"])),
-                                       ("true_return", ep_returns[k]), ("length", ep_steps[k]),
-                                       ("answers", answers), ("pairs", pairs),
-                                       ("reward_model_version", learner.reward_model_version),
-                                       ("reward_heldout_accuracy", heldout)):
-                        metrics["episodes"][key].append(value)
-                    episode += 1
-                    episode_ids[k], next_episode = next_episode, next_episode + 1
-                    ep_steps[k], ep_returns[k] = 0, 0.0
-                    envs[k].reset_async()  # beside the feedback below; collected before acting
-                    resetting.append(k)
-                    bar.set_postfix(success=f"{np.mean(recent):.2f}", answers=answers, pairs=pairs, refresh=False)
-
-                # 3. the teacher answers every query the service's schedule offers now; 4. a new
-                # reward model relabels the replay, as /reward_model does in the policy node.
-                if learned:
-                    while (query := service.get_query()[0]) is not None:  # as the teacher node: margin, answer
-                        returns.apply(teacher, query.left.length, config.max_episode_steps)
-                        result = service.submit(query.query_id, teacher.answer(query.left, query.right, teacher_rng),
-                                                f"teacher:{teacher.name}")
-                        assert result.accepted, result.message  # the trainer only answers the pending query
-                    if service.reward_model_version != learner.reward_model_version:
-                        status = service.status()
-                        answers, pairs, heldout = status.feedback_count, status.pair_count, status.heldout_accuracy
-                        update = learner.set_reward_model(service.reward_model, service.reward_model_version,
-                                                          service.reward_model_answers)
-                        metrics["reward_updates"].append({
-                            "step": step, "version": learner.reward_model_version, "answers": answers,
-                            "pairs": pairs, "train_accuracy": status.train_accuracy, "heldout_accuracy": heldout,
-                            **update})
-                        bar.set_postfix(success=f"{np.mean(recent) if recent else 0:.2f}", answers=answers,
-                                        pairs=pairs, refresh=False)
-                    elif service.collector.feedback_count != answers:
-                        answers, pairs = service.collector.feedback_count, service.collector.pair_count
-                t4 = time.perf_counter()
-                if on_step is not None:
-                    on_step(step, learner, service)
-                if config.eval_interval and step % config.eval_interval == 0 and step < config.steps:
-                    evaluations.submit(step, agent, config.eval_episodes, eval_seed)
-                if config.checkpoint_interval and step % config.checkpoint_interval == 0 and step < config.steps:
-                    metrics["evaluations"] = list(evaluations.collect())
-                    _save_checkpoint(out / "checkpoints" / f"step_{step:06d}.pt", agent, collector, config, step,
-                                     metrics)
-                t5 = time.perf_counter()
-                timing["dqn_s"] += t2 - t1
-                timing["feedback_s"] += t4 - t2
-                timing["eval_s"] += t5 - t4
-                bar.update(1)
-            t0 = time.perf_counter()
-            for k in resetting:
-                observations[k] = envs[k].wait()[0]
-            timing["env_s"] += time.perf_counter() - t0
+            t6 = time.perf_counter()
+            timing["env_s"] += t1 - t0
+            timing["dqn_s"] += (t2 - t1) + (t6 - t5)
+            timing["feedback_s"] += t4 - t2
+            timing["eval_s"] += t5 - t4
+            bar.update(1)
         bar.close()
-        while updates_due:  # the last round's deferred gradient steps
-            learner.learn()
-            updates_due -= 1
 
         t0 = time.perf_counter()
         evaluations.submit(config.steps, agent, config.final_eval_episodes, eval_seed)
