@@ -2,7 +2,7 @@
 scripts of ``seqrank bench``; in the package, so the benchmarks do not depend on each other's files).
 
 Each job writes ``<out>/metrics.json``; with ``reuse`` a job whose metrics.json already exists
-for the same number of steps is read instead of rerun, so an interrupted grid resumes.
+for the same number of steps and envs is read instead of rerun, so an interrupted grid resumes.
 """
 
 from __future__ import annotations
@@ -29,6 +29,14 @@ class Job:
     args: list[str]
     steps: int
 
+    def envs(self) -> int:
+        """The training envs the job runs (``--envs``, else ``TrainConfig``'s default)."""
+        if "--envs" in self.args:
+            return int(self.args[len(self.args) - 1 - self.args[::-1].index("--envs") + 1])
+        from seqrank_core.training import TrainConfig
+
+        return TrainConfig.envs
+
     def command(self) -> list[str]:
         return ["nice", sys.executable, "-m", "seqrank_cli.main", "train", "--steps", str(self.steps),
                 "--out", str(self.out), "--no-progress", "--torch-threads", "1", *self.args]
@@ -42,7 +50,8 @@ def run_jobs(jobs: list[Job], parallel: int, reuse: bool = False) -> dict[tuple[
         done = job.out / "metrics.json"
         if reuse and done.exists():
             m = json.loads(done.read_text())
-            if m["summary"].get("steps") == job.steps:
+            # A run from before --envs existed had one env.
+            if m["summary"].get("steps") == job.steps and m["config"].get("envs", 1) == job.envs():
                 print(f"reuse {job.key}: {done}", flush=True)
                 results[job.key] = m
                 continue

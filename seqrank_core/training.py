@@ -173,10 +173,11 @@ class TrainConfig:
     (the two cores overlap). The DQN step of transition t then follows the action of step t+1: a
     policy one gradient step older than in process (``--env-worker false``: strictly sequential, as the
     policy node acts)."""
-    envs: int = 1
+    envs: int = 2
     """Training envs stepped side by side, each in its own worker process (with ``env_worker``),
-    as ``seqrank up --arms K`` runs K arms for one policy. Their pushes run in parallel (one core
-    each); the learner takes the envs' transitions in turn (0, 1, ..., K-1, 0, ...) and acts on
+    as ``seqrank up --arms K`` runs K arms for one policy (default 2: the two cores of the machine
+    this was measured on; ``--envs 1`` is the one-arm loop the policy node runs). Their pushes run
+    in parallel (one core each); the learner takes the envs' transitions in turn (0, 1, ..., K-1, 0, ...) and acts on
     each env again as soon as its transition is in, so ``steps`` counts the transitions of all
     envs together and a run is the same in workers and in process. Env 0 is the one-env run's
     env; env k > 0 gets a seed of its own. The envs' episodes interleave in the preference

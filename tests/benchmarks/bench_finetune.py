@@ -38,6 +38,7 @@ BASE_ARGS = [
     "--feedback-start", "50", "--feedback-interval", "100", "--answers-per-session", "20",
     "--dqn-start-epsilon", "0.3", "--dqn-learning-starts", "100",
     "--eval-interval", "0", "--checkpoint-interval", "0", "--save-replay", "false",
+    "--envs", "1",  # the protocol the documented figures were measured with
 ]
 #: name -> (the one change against base, what it tests).
 VARIANTS: dict[str, tuple[list[str], str]] = {

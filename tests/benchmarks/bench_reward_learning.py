@@ -49,8 +49,9 @@ preference probability, imitation's std of the return difference), ``keepopt``
 ``confirm_fraction``; the confirmations count against the same answer budget), ``robust10``
 (the noise-robust Bradley-Terry loss, ``label_noise=0.1``), ``carry`` (``carry_ranking``: one
 ranking over the run instead of a fresh one per session; not with the ``fair`` protocol, whose
-held-out sessions need fresh rankings) and ``carry_max200`` (insertion only: the carried list
-bounded to 200 segments, the oldest evicted).
+held-out sessions need fresh rankings), ``carry_max200`` and ``carry_max40`` (insertion only: the
+carried list bounded to 200 or 40 segments, the oldest evicted; in 800 answers an unbounded list
+reaches about 140, so only the bound of 40 evicts).
 
 Part B (``features``): 800 pairwise answers over random windows, the reward model on (s, a)
 as in the system, against the same model given (s, a, s' - s): how much of the gap is the model
@@ -100,6 +101,7 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "robust10": ({}, {"label_noise": 0.1}),
     "carry": ({"carry_ranking": True}, {}),
     "carry_max200": ({"carry_ranking": True, "insertion_max_list": 200}, {}),
+    "carry_max40": ({"carry_ranking": True, "insertion_max_list": 40}, {}),
 }
 N_EVAL_PAIRS = 2000
 

@@ -47,7 +47,7 @@ TEACHERS = ("oracle", "mistake")
 FINETUNE_ARGS = [
     "--profile", "real", "--feedback-budget", "800", "--feedback-start", "200", "--feedback-interval", "100",
     "--answers-per-session", "40", "--dqn-start-epsilon", "0.3", "--dqn-learning-starts", "200",
-    "--eval-interval", "1000", "--checkpoint-interval", "0",
+    "--eval-interval", "1000", "--checkpoint-interval", "0", "--envs", "1",
 ]
 METRICS = ("final_success_rate", "final_mean_true_return", "final_mean_length", "reward_accuracy")
 
@@ -78,7 +78,7 @@ def collect_finished(jobs: list[Job]) -> dict[tuple[Any, ...], dict[str, Any]]:
         path = job.out / "metrics.json"
         if path.exists():
             m = json.loads(path.read_text())
-            if m["summary"].get("steps") == job.steps:
+            if m["summary"].get("steps") == job.steps and m["config"].get("envs", 1) == job.envs():
                 done[job.key] = m
     missing = len(jobs) - len(done)
     print(f"collected {len(done)} finished runs" + (f"; {missing} not finished, left out" if missing else ""))
@@ -222,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     run = (lambda jobs: collect_finished(jobs)) if args.collect_only else (
         lambda jobs: run_jobs(jobs, args.parallel, args.reuse))
-    pre = run(jobs_for(["root", "true"], args.seeds, args.pretrain_steps, args.pretrain, extra))
+    # One env, pre-training and fine-tuning: the protocol the documented table was measured with.
+    pre = run(jobs_for(["root", "true"], args.seeds, args.pretrain_steps, args.pretrain, ["--envs", "1", *extra]))
     seeds = [s for s in args.seeds if ("root", s) in pre and ("true", s) in pre]
     if not seeds:
         print("no pre-training finished", file=sys.stderr)

@@ -38,7 +38,7 @@ def _config(tmp_path: Path, **changes: Any) -> TrainConfig:
         steps=600, out_dir=str(tmp_path / "run"), feedback_start=100, feedback_interval=100,
         answers_per_session=5, feedback_budget=25, eval_interval=300, eval_episodes=5,
         final_eval_episodes=10, checkpoint_interval=300, success_window=10, dqn=_SMALL_DQN,
-        reward_model=RewardModelConfig(hidden=32, max_epochs=50), eval_workers=0, env_worker=False,
+        reward_model=RewardModelConfig(hidden=32, max_epochs=50), eval_workers=0, env_worker=False, envs=1,
     )
     base.update(changes)
     return TrainConfig(**base)

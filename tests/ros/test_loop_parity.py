@@ -36,7 +36,7 @@ def _config(tmp_path: Path, method: str, min_reward_answers: int = 0) -> TrainCo
     return TrainConfig(
         steps=700, method=method, min_reward_answers=min_reward_answers, out_dir=str(tmp_path / "train"), feedback_start=120, feedback_interval=90,
         answers_per_session=6, feedback_budget=30, segment_length=5, eval_interval=0, final_eval_episodes=2,
-        checkpoint_interval=0, save_replay=False, eval_workers=0, env_worker=False,
+        checkpoint_interval=0, save_replay=False, eval_workers=0, env_worker=False, envs=1,
         dqn=DQNConfig(hidden_sizes=(32,), batch_size=32, learning_starts=100, target_update_interval=100),
         reward_model=RewardModelConfig(hidden=16, max_epochs=20))
 
