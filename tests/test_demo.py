@@ -17,7 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_the_shipped_policy_loads_and_reaches_its_stated_success() -> None:
     """checkpoints/demo_nominal.pt is `seqrank train --steps 2000 --method root --teacher oracle
-    --profile nominal --seed 0 --save-replay false --checkpoint-interval 0` (docs/training.md).
+    --profile nominal --seed 0 --save-replay false --checkpoint-interval 0 --envs 1` (docs/training.md;
+    one env, as every run was before ``--envs`` existed).
     Greedy, from the demo's start states (seed 1,000,000): 0.30 on nominal and 0.60 on real over
     10 episodes (0.33 and 0.57 over the demo's 30). It must load and keep that success, and stay
     short of solving `real`, or the demo would have nothing to fine-tune."""
