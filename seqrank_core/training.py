@@ -177,9 +177,11 @@ class TrainConfig:
     """Training envs stepped side by side, each in its own worker process (with ``env_worker``),
     as ``seqrank up --arms K`` runs K arms for one policy (default 2: the two cores of the machine
     this was measured on; ``--envs 1`` is the one-arm loop the policy node runs). Their pushes run
-    in parallel (one core each); the learner takes the envs' transitions in turn (0, 1, ..., K-1, 0, ...) and acts on
-    each env again as soon as its transition is in, so ``steps`` counts the transitions of all
-    envs together and a run is the same in workers and in process. Env 0 is the one-env run's
+    in parallel (one core each); the learner takes the envs' transitions in turn (0, 1, ..., K-1,
+    0, ...) and acts on each env again as soon as its transition is in, so ``steps`` counts the
+    transitions of all envs together. The order is fixed, so a run is deterministic; workers and
+    in process (``env_worker=False``) differ only in when the gradient steps run (beside the
+    next push, or at once), as with one env. Env 0 is the one-env run's
     env; env k > 0 gets a seed of its own. The envs' episodes interleave in the preference
     replay, as the arms' do in the preference node."""
     dqn: DQNConfig = field(default_factory=DQNConfig)
@@ -771,8 +773,8 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
         # 1. act and push: every env gets its first action; from then on the envs are served in
         # turn (env 0, 1, ..., K-1, 0, ...): the trainer takes env k's transition, acts on env k
         # again at once, and takes the gradient steps due while the pushes run. In-flight pushes
-        # never exceed the run's steps. The order is fixed, so a run is the same in workers and
-        # in process; only the wall time differs.
+        # never exceed the run's steps. The order is fixed: without gradient steps a run is the
+        # same in workers and in process; with them, in process takes each step at once.
         actions: list[int | None] = [None] * n_envs
         sent = 0
         for k in range(min(n_envs, config.steps)):
