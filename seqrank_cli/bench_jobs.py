@@ -30,9 +30,16 @@ class Job:
     steps: int
 
     def envs(self) -> int:
-        """The training envs the job runs (``--envs``, else ``TrainConfig``'s default)."""
-        if "--envs" in self.args:
-            return int(self.args[len(self.args) - 1 - self.args[::-1].index("--envs") + 1])
+        """The training envs the job runs: its last ``--envs`` (as argparse reads it), else
+        ``TrainConfig``'s default."""
+        given = None
+        for i, arg in enumerate(self.args):
+            if arg == "--envs" and i + 1 < len(self.args):
+                given = self.args[i + 1]
+            elif arg.startswith("--envs="):
+                given = arg.split("=", 1)[1]
+        if given is not None:
+            return int(given)
         from seqrank_core.training import TrainConfig
 
         return TrainConfig.envs

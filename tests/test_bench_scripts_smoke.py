@@ -101,3 +101,27 @@ def test_bench_console_tiny(ros_env: dict[str, str]) -> None:
     out = _bench("console", "--queries", "1", "--segments", "1", env=ros_env)
     result = json.loads(out.strip().splitlines()[-1])
     assert set(result) == {"render", "latency"}
+
+
+def test_a_finished_run_is_reused_only_for_the_same_steps_and_envs(tmp_path: Path) -> None:
+    """``--reuse`` keeps a finished run only when it ran as the job would: a one-env run (or one
+    from before ``--envs``, which had one env) is no answer to a two-env job."""
+    from seqrank_cli.bench_jobs import Job, run_jobs
+    from seqrank_core.training import TrainConfig
+
+    assert Job(("k",), tmp_path, ["--envs", "1", "--seed", "0"], 5).envs() == 1
+    assert Job(("k",), tmp_path, ["--envs", "1", "--envs=3"], 5).envs() == 3  # the last one, as argparse
+    assert Job(("k",), tmp_path, ["--seed", "0"], 5).envs() == TrainConfig.envs
+    for name, config in (("old", {}), ("one", {"envs": 1})):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(json.dumps({"summary": {"steps": 5}, "config": config}))
+    reused = run_jobs([Job(("old",), tmp_path / "old", ["--envs", "1"], 5),
+                       Job(("one",), tmp_path / "one", ["--envs", "1"], 5)], parallel=1, reuse=True)
+    assert set(reused) == {("old",), ("one",)}  # nothing ran: both were reused
+    # A two-env job finds no run of its kind there: it runs (a 5-push run on the toy env) and
+    # replaces the one-env metrics.
+    rerun = run_jobs([Job(("one",), tmp_path / "one", ["--envs", "2", "--env-factory",
+                                                        "tests.core.test_dqn:PointPushEnv", "--reward", "true",
+                                                        "--eval-interval", "0", "--final-eval-episodes", "1"], 5)],
+                     parallel=1, reuse=True)
+    assert rerun[("one",)]["config"]["envs"] == 2
