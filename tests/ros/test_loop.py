@@ -7,6 +7,7 @@ model after N answers and publishes it latched; the policy relabels and keeps ac
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -90,11 +91,24 @@ def test_bad_transitions_do_not_reach_the_collector(loop) -> None:
     probe.wait_for(lambda: pub.get_subscription_count() >= 1, 30, "the preference node's subscription")
     log = tmp / "logs" / "preference.log"
     before = log.read_text().count("transition ignored")
-    pub.publish(Transition(episode=99_999, step=0, observation=[math.nan] * 10, action=1))
-    pub.publish(Transition(episode=99_999, step=0, observation=[0.0] * 3, action=1))
-    pub.publish(Transition(episode=99_999, step=0, observation=[0.0] * 10, action=200))
-    probe.wait_for(lambda: log.read_text().count("transition ignored") > before, 30,
-                   "the preference node to log a refused transition")
+    bad = (Transition(episode=99_999, step=0, observation=[math.nan] * 10, action=1),
+           Transition(episode=99_999, step=0, observation=[0.0] * 3, action=1),
+           Transition(episode=99_999, step=0, observation=[0.0] * 10, action=200))
+    sent = [-math.inf]
+
+    def refused() -> bool:
+        # Sent again every second until refused: the publisher may see the subscription before
+        # the subscriber has matched it (a message sent then is lost), and the node logs a
+        # refusal at most once in 5 s.
+        if log.read_text().count("transition ignored") > before:
+            return True
+        if time.monotonic() - sent[0] > 1.0:
+            for msg in bad:
+                pub.publish(msg)
+            sent[0] = time.monotonic()
+        return False
+
+    probe.wait_for(refused, 30, "the preference node to log a refused transition")
     assert all(launcher.alive().values())
 
 
