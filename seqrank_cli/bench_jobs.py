@@ -44,6 +44,16 @@ class Job:
 
         return TrainConfig.envs
 
+    def finished(self) -> dict[str, Any] | None:
+        """The metrics of this job's run in ``out`` when one has finished with the same steps and
+        envs (a run from before ``--envs`` existed had one env), else None."""
+        path = self.out / "metrics.json"
+        if not path.exists():
+            return None
+        m = json.loads(path.read_text())
+        same = m["summary"].get("steps") == self.steps and m["config"].get("envs", 1) == self.envs()
+        return m if same else None
+
     def command(self) -> list[str]:
         return ["nice", sys.executable, "-m", "seqrank_cli.main", "train", "--steps", str(self.steps),
                 "--out", str(self.out), "--no-progress", "--torch-threads", "1", *self.args]
@@ -54,14 +64,10 @@ def run_jobs(jobs: list[Job], parallel: int, reuse: bool = False) -> dict[tuple[
     out and reported)."""
     pending, results = [], {}
     for job in jobs:
-        done = job.out / "metrics.json"
-        if reuse and done.exists():
-            m = json.loads(done.read_text())
-            # A run from before --envs existed had one env.
-            if m["summary"].get("steps") == job.steps and m["config"].get("envs", 1) == job.envs():
-                print(f"reuse {job.key}: {done}", flush=True)
-                results[job.key] = m
-                continue
+        if reuse and (m := job.finished()) is not None:
+            print(f"reuse {job.key}: {job.out / 'metrics.json'}", flush=True)
+            results[job.key] = m
+            continue
         pending.append(job)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     running: dict[tuple[Any, ...], tuple[Job, subprocess.Popen[bytes], float, Any]] = {}

@@ -470,10 +470,6 @@ class _EnvProxy:
         self.reset_async(**kwargs)
         return self.wait()
 
-    def step(self, action: int) -> Any:
-        self.step_async(action)
-        return self.wait()
-
     def close(self) -> None:
         if self._proc is not None:
             _stop_worker(self._proc, self._commands, self._results)
@@ -777,10 +773,16 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
         # same in workers and in process; with them, in process takes each step at once.
         actions: list[int | None] = [None] * n_envs
         sent = 0
-        for k in range(min(n_envs, config.steps)):
-            actions[k] = learner.act(observations[k])
-            envs[k].step_async(actions[k])
-            sent += 1
+
+        def push(k: int) -> None:  # env k's next push, while the run has pushes left to send
+            nonlocal sent
+            if sent < config.steps:
+                actions[k] = learner.act(observations[k])
+                envs[k].step_async(actions[k])
+                sent += 1
+
+        for k in range(n_envs):
+            push(k)
         updates_due, step, k = 0, 0, -1
         while step < config.steps:
             k = (k + 1) % n_envs
@@ -846,11 +848,7 @@ def train(config: TrainConfig, env_factory: EnvFactory, progress: bool = True,
                 _save_checkpoint(out / "checkpoints" / f"step_{step:06d}.pt", agent, collector, config, step,
                                  metrics)
             t5 = time.perf_counter()
-            # env k's next push, and the gradient steps due beside it.
-            if sent < config.steps:
-                actions[k] = learner.act(observations[k])
-                envs[k].step_async(actions[k])
-                sent += 1
+            push(k)  # and the gradient steps due, beside it
             while updates_due:
                 learner.learn()
                 updates_due -= 1

@@ -72,14 +72,11 @@ def finetune_jobs(seeds: list[int], methods: list[str], teachers: list[str], ste
 
 
 def collect_finished(jobs: list[Job]) -> dict[tuple[Any, ...], dict[str, Any]]:
-    """The metrics of the jobs that have finished (same length), without running any."""
+    """The metrics of the jobs that have finished (same steps and envs), without running any."""
     done = {}
     for job in jobs:
-        path = job.out / "metrics.json"
-        if path.exists():
-            m = json.loads(path.read_text())
-            if m["summary"].get("steps") == job.steps and m["config"].get("envs", 1) == job.envs():
-                done[job.key] = m
+        if (m := job.finished()) is not None:
+            done[job.key] = m
     missing = len(jobs) - len(done)
     print(f"collected {len(done)} finished runs" + (f"; {missing} not finished, left out" if missing else ""))
     return done
