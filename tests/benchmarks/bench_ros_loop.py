@@ -171,7 +171,8 @@ def main() -> int:
                     help="a node parameter for the ROS loop (repeatable), e.g. sim.max_publish_rate=50")
     ap.add_argument("--ab", default=None, metavar="NODE.PARAM=VALUE",
                     help="also measure each arm count with this parameter, alternating with the runs "
-                         "without it (an A/B pair in one run)")
+                         "without it (an A/B pair in one run); env:NAME=VALUE sets an environment "
+                         "variable of the nodes instead, e.g. env:SEQRANK_EXECUTOR=single")
     ap.add_argument("--rounds", type=int, default=1, help="passes over --arms (alternating, for the noise)")
     ap.add_argument("--json-out", default=None)
     ap.add_argument("--phase", choices=("in_process", "loop", "latency"), default=None,
@@ -191,12 +192,20 @@ def main() -> int:
     if any(k < 1 for k in args.arms) or args.rounds < 1:
         ap.error("--arms and --rounds must be >= 1")
 
+    if args.ab and args.ab.startswith("env:") and "=" not in args.ab:
+        ap.error("--ab env:NAME=VALUE")
+
     def phase_run(phase: str, arms: int = 1, variant: str = "") -> dict | None:
+        env = dict(os.environ)
+        if variant.startswith("env:"):
+            name, value = variant[4:].split("=", 1)
+            env[name] = value
+            variant = ""
         sets = [a for item in args.set + ([variant] if variant else []) for a in ("--set", item)]
         out = subprocess.run([sys.executable, __file__, "--phase", phase, "--seconds", str(args.seconds),
                               "--warmup", str(args.warmup), "--pushes", str(args.pushes),
                               "--actions", str(args.actions), "--arms", str(arms), *sets],
-                             capture_output=True, text=True)
+                             capture_output=True, text=True, env=env)
         line = next((l for l in out.stdout.splitlines() if l.startswith("RESULT ")), None)
         if line is None:
             print(out.stdout[-2000:], out.stderr[-4000:], file=sys.stderr)

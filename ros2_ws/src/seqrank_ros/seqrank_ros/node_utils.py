@@ -189,13 +189,93 @@ def arm_exit_watchdog(timeout: float | None = None) -> None:
     faulthandler.dump_traceback_later(EXIT_TIMEOUT if timeout is None else timeout, exit=True)
 
 
+#: Executors ``run_node`` can spin a node with (``executor=``, or the SEQRANK_EXECUTOR variable).
+EXECUTORS = ("events", "single", "multi")
+
+
+def make_executor(kind: str = "events", threads: int = 1):
+    """The executor ``run_node`` spins a node with.
+
+    ``events`` is rclpy's EventsExecutor (``rclpy.experimental``, in C++): one thread, callbacks
+    dispatched as their events arrive, with no wait set rebuilt per callback. Measured here
+    (one node taking JointState and Clock messages at 500 a second each from another process):
+    0.25 ms of the process's CPU per message, against 0.59 ms with rclpy's SingleThreadedExecutor
+    and 1.49 ms with its MultiThreadedExecutor (4 threads); docs/benchmarks.md. ``single`` and
+    ``multi`` (``threads`` threads) are rclpy's Python executors. ``SEQRANK_EXECUTOR=single`` in
+    the environment spins every node that would take ``events`` with rclpy's SingleThreadedExecutor
+    instead: the way back should the experimental executor misbehave on another machine.
+    """
+    if kind not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {kind!r}")
+    override = os.environ.get("SEQRANK_EXECUTOR", "")
+    if override not in ("", "events", "single"):
+        raise ValueError(f"SEQRANK_EXECUTOR must be 'events' or 'single', got {override!r}")
+    if kind == "events" and override == "single":
+        kind = "single"
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    if kind == "multi" and threads > 1:
+        return MultiThreadedExecutor(num_threads=threads)
+    return SingleThreadedExecutor()
+
+
+def _spin(executor, node: Node) -> None:
+    """Spin until shutdown. The EventsExecutor is spun one ``spin_once`` at a time: its
+    ``spin()`` in this rclpy (7.1.6) never answered a service request (measured: a Trigger
+    service under ``spin()`` took requests and sent no response, under ``spin_once`` in a loop it
+    answered at once)."""
+    if type(executor).__name__ == "EventsExecutor":
+        _spin_until(executor, node, lambda: False)
+    else:
+        spin_guarded(executor, node)
+
+
+class InThread:
+    """``await InThread(fn, *args)``: ``fn(*args)`` in a thread of its own, awaited by a coroutine
+    callback without holding the executor.
+
+    A node on one executor thread (the EventsExecutor) cannot block in a callback that waits for
+    other messages (the motion node's push waits for the arm's joint states). Its callback is
+    a coroutine instead, and awaits the call here; each time the executor resumes it, it waits at
+    most ``poll_s`` for the thread (GIL released) before it yields the executor back to the
+    node's other callbacks. The call's exception, if any, is raised in the coroutine.
+    """
+
+    def __init__(self, fn: Callable, *args, poll_s: float = 0.001, name: str = "in_thread") -> None:
+        import threading
+
+        self._fn, self._args, self._poll_s = fn, args, poll_s
+        self._done = threading.Event()
+        self._result = self._error = None
+        threading.Thread(target=self._run, name=name, daemon=True).start()
+
+    def _run(self) -> None:
+        try:
+            self._result = self._fn(*self._args)
+        except BaseException as exc:  # noqa: BLE001 - handed to the awaiting coroutine
+            self._error = exc
+        finally:
+            self._done.set()
+
+    def __await__(self):
+        while not self._done.wait(self._poll_s):
+            yield
+        if self._error is not None:
+            raise self._error
+        return self._result
+
+
 def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | None = None,
-             drain_s: float = 0.0) -> int:
+             drain_s: float = 0.0, executor: str | None = None) -> int:
     """rclpy.init / spin / destroy / shutdown, with Ctrl-C and external shutdown handled.
 
-    ``threads=1`` spins a SingleThreadedExecutor: rclpy's multi-threaded executor costs several
-    times more per callback, which matters for nodes that take hundreds of messages a second.
-    Nodes whose callbacks block (an action server waiting for the arm) ask for more threads.
+    ``executor`` (:func:`make_executor`): ``events`` by default, rclpy's EventsExecutor, the
+    cheapest per callback, which matters for nodes that take hundreds of messages a second; with
+    ``threads > 1`` rclpy's MultiThreadedExecutor (``multi``), for a node whose callbacks block
+    (the console's). A node on the EventsExecutor that must wait inside a callback awaits
+    :class:`InThread` instead (the motion node).
 
     ``drain_s > 0`` (the recorder): on SIGINT/SIGTERM the node first takes, for at most
     ``drain_s`` seconds, the messages DDS has already received and acknowledged for it, until
@@ -212,14 +292,14 @@ def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | No
     process at once (:func:`end_node_process`), skipping the interpreter's own finalization.
     """
     if drain_s > 0:
-        return end_node_process(factory, _run_draining(factory, threads, args, drain_s))
+        return end_node_process(factory, _run_draining(factory, threads, args, drain_s, executor))
     rclpy.init(args=args if args is not None else sys.argv)
     node = None
     try:
         node = factory()
-        executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(num_threads=threads)
-        executor.add_node(node)
-        spin_guarded(executor, node)
+        spinner = make_executor(executor or ("multi" if threads > 1 else "events"), threads)
+        spinner.add_node(node)
+        _spin(spinner, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError as exc:  # RCLError is a RuntimeError
@@ -269,7 +349,8 @@ def _finish(node: Node | None) -> None:
 DRAIN_IDLE_SPINS = 6
 
 
-def _run_draining(factory: Callable[[], Node], threads: int, args: list[str] | None, drain_s: float) -> int:
+def _run_draining(factory: Callable[[], Node], threads: int, args: list[str] | None, drain_s: float,
+                  kind: str | None = None) -> int:
     """run_node with our own SIGINT/SIGTERM handling and a drain before close (see run_node)."""
     import signal
     import threading
@@ -289,7 +370,7 @@ def _run_draining(factory: Callable[[], Node], threads: int, args: list[str] | N
     node = None
     try:
         node = factory()
-        executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(num_threads=threads)
+        executor = make_executor(kind or ("multi" if threads > 1 else "events"), threads)
         executor.add_node(node)
         _spin_until(executor, node, stop.is_set)
         progress = getattr(node, "progress", None)

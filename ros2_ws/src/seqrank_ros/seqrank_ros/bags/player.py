@@ -277,7 +277,7 @@ class PlayerNode(Node):
 def main(args: list[str] | None = None) -> int:
     # One thread spins: the services answer at once, and the guard condition that ends
     # playback then stops the spin from that same thread (no executor worker racing it).
-    return run_node(PlayerNode, threads=1, args=args)
+    return run_node(PlayerNode, args=args, executor="single")  # its end stops the executor from a callback
 
 
 if __name__ == "__main__":

@@ -195,10 +195,12 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    # run_node's single-threaded executor: less overhead per message than the multi-threaded
-    # one, which a 1 kHz topic needs (rclpy's EventsExecutor fails with SystemError in Jazzy's wheels).
+    # rclpy's single-threaded executor: less overhead per message than the multi-threaded one,
+    # which a 1 kHz topic needs. Not the EventsExecutor of the other nodes: with it the recorder
+    # lost the latched message of a topic it subscribed to after start (tests/ros/test_bags.py),
+    # and an earlier try failed with SystemError on its raw subscriptions.
     # On Ctrl-C it first writes what DDS has already acknowledged for it (run_node's drain).
-    return run_node(RecorderNode, args=args, drain_s=DRAIN_S)
+    return run_node(RecorderNode, args=args, drain_s=DRAIN_S, executor="single")
 
 
 if __name__ == "__main__":

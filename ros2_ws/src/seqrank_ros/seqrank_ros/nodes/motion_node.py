@@ -11,6 +11,7 @@ checked by the planner on every sampled point) is aborted with the reason and no
 
 from __future__ import annotations
 
+import array
 import math
 import threading
 import time
@@ -30,9 +31,9 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from seqrank_core.motion import MotionConfig, OutsideWorkspaceError, PushPlanner, UnreachableError
 from seqrank_core.robot import JOINT_NAMES
 from seqrank_interfaces.action import Push
-from seqrank_ros.conversions import sec_to_time, time_to_sec, yaw_of
+from seqrank_ros.conversions import time_to_sec, yaw_of
 from seqrank_ros import names
-from seqrank_ros.node_utils import Diagnostics, run_node
+from seqrank_ros.node_utils import Diagnostics, InThread, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_pose, check_push_goal, check_speed_scaling, ur5_joint_positions
 
@@ -76,9 +77,30 @@ class MotionNodeConfig:
             raise ValueError(f"default_distance {self.default_distance} > max_distance {self.max_distance}")
 
 
-def _duration(t: float) -> DurationMsg:
-    stamp = sec_to_time(t)
-    return DurationMsg(sec=stamp.sec, nanosec=stamp.nanosec)
+#: Longest wait (s, wall) between two looks at the clock and the arm's state in a push; a joint
+#: state or block pose that arrives ends the wait at once.
+POLL_S = 0.005
+
+
+def trajectory_msg(traj) -> JointTrajectory:
+    """The JointTrajectory of a planned ``motion.JointTrajectory`` (positions, velocities, times
+    from start; header stamp 0: start now), built with array.array sequences (rclpy stores them as
+    they are) and one rounding of all times: 0.7 of the time of a point-by-point build from lists
+    (a push has some 350 points)."""
+    ns = np.round(np.asarray(traj.t, dtype=np.float64) * 1e9).astype(np.int64)
+    secs, nsecs = (ns // 1_000_000_000).tolist(), (ns % 1_000_000_000).tolist()
+    q = np.ascontiguousarray(traj.q, dtype=np.float64)
+    qd = np.ascontiguousarray(traj.qd, dtype=np.float64)
+    points = []
+    for i in range(len(secs)):
+        point = JointTrajectoryPoint()
+        point.positions = array.array("d", q[i].tobytes())
+        point.velocities = array.array("d", qd[i].tobytes())
+        point.time_from_start = DurationMsg(sec=secs[i], nanosec=nsecs[i])
+        points.append(point)
+    msg = JointTrajectory(joint_names=list(JOINT_NAMES))
+    msg.points = points
+    return msg
 
 
 class MotionNode(Node):
@@ -88,6 +110,9 @@ class MotionNode(Node):
         self.motion = declare_config(self, MotionConfig, prefix="planner.")
         self.planner = PushPlanner(self.motion)
         self._lock = threading.Lock()
+        # Notified on every joint state and block pose: the push thread waits on it for fresh
+        # state instead of polling (at most POLL_S between looks at the clock either way).
+        self._fresh = threading.Condition(self._lock)
         self._q: np.ndarray | None = None
         self._q_stamp = -math.inf  # node-clock stamp of the joints in _q
         self._q_count = 0  # joint states taken so far (_state: one taken after the goal came)
@@ -98,7 +123,8 @@ class MotionNode(Node):
         self._failures: dict[str, int] = {}  # failed pushes by kind (_failure_kind), in diagnostics
         group = ReentrantCallbackGroup()  # the action: its execute callback waits for the arm
         # The state topics in one mutually exclusive group: each message is taken and handled
-        # in arrival order. In the reentrant group two executor threads could take two joint
+        # in arrival order. In the reentrant group two executor threads (rclpy's multi-threaded
+        # executor, which this node used before the EventsExecutor) could take two joint
         # states and finish them out of order, leaving _q older than the newest message; under
         # a sim at 50-130x real time a 30 ms wall lag is seconds of arm motion, and 1 % of the
         # soak's pushes were planned from such joints and refused by the controller.
@@ -132,6 +158,7 @@ class MotionNode(Node):
                 self._q = q
                 self._q_stamp = time_to_sec(msg.header.stamp)
                 self._q_count += 1
+                self._fresh.notify_all()
 
     def _on_block(self, msg: PoseStamped) -> None:
         try:
@@ -141,6 +168,7 @@ class MotionNode(Node):
             return
         with self._lock:
             self._block = msg
+            self._fresh.notify_all()
 
     def _on_scaling(self, msg: Float64) -> None:
         try:
@@ -181,17 +209,24 @@ class MotionNode(Node):
         of the pushes under `seqrank up` with the sim publishing 50 states a wall second), and each
         refusal then waited out the push's timeout."""
         deadline = time.monotonic() + self.config.state_timeout
-        while time.monotonic() < deadline:
-            with self._lock:
+        with self._fresh:
+            while True:
                 if (self._q is not None and self._block is not None and self._q_stamp >= after
                         and time_to_sec(self._block.header.stamp) >= after
                         and (joints_after is None or self._q_count > joints_after)):
                     return self._q.copy(), self._block
-            time.sleep(0.005)
-        return None
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._fresh.wait(min(remaining, POLL_S))
 
     # -- the action ----------------------------------------------------------------------------------
-    def _execute(self, handle) -> Push.Result:
+    async def _execute(self, handle) -> Push.Result:
+        """The push runs in a thread of its own (it waits for the arm's joint states and poses),
+        while this node's one executor thread goes on taking them (run_node's EventsExecutor)."""
+        return await InThread(self._execute_push, handle, name="push")
+
+    def _execute_push(self, handle) -> Push.Result:
         try:  # _busy was set when the goal was accepted
             result = self._push(handle)
         finally:
@@ -245,10 +280,7 @@ class MotionNode(Node):
             return result
 
         clock = self.get_clock()
-        msg = JointTrajectory(joint_names=list(JOINT_NAMES))
-        msg.points = [JointTrajectoryPoint(positions=q.tolist(), velocities=qd.tolist(),
-                                           time_from_start=_duration(t))
-                      for t, q, qd in zip(traj.t, traj.q, traj.qd)]
+        msg = trajectory_msg(traj)
         start = clock.now().nanoseconds * 1e-9
         wall_deadline = time.monotonic() + self.config.timeout_margin
         self._traj_pub.publish(msg)  # header stamp 0: start now
@@ -300,12 +332,14 @@ class MotionNode(Node):
             stalled = time.monotonic() - clock_moved_at > self.config.state_timeout
             if (now > deadline + paused_for and time.monotonic() > wall_deadline) or stalled or not self.context.ok():
                 break
-            time.sleep(0.005)
-        # The block where it came to rest: a pose taken after the settle time, if one comes.
+            with self._fresh:  # the next joint state (the clock moves with them), or POLL_S
+                self._fresh.wait(POLL_S)
+        # The block where it came to rest: a pose taken after the settle time, if one comes
+        # (stamped at or after its end; the one that came with the clock that ended it will do).
         with self._lock:
             after = self._block
         if arrived:
-            settled = self._state(clock.now().nanoseconds * 1e-9)
+            settled = self._state(start + paused_for + duration + self.config.settle_time)
             after = settled[1] if settled is not None else after
         result.block_pose_after = after.pose
         result.block_displacement.x = after.pose.position.x - block.pose.position.x
@@ -350,7 +384,7 @@ def _failure_kind(message: str) -> str:
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(MotionNode, threads=4, args=args)
+    return run_node(MotionNode, args=args)
 
 
 if __name__ == "__main__":

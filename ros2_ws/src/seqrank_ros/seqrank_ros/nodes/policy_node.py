@@ -119,6 +119,7 @@ class _Arm:
     def __init__(self, index: int, namespace: str) -> None:
         self.index, self.namespace = index, namespace
         self.lock = threading.Lock()  # poses, joints and the clock-back flag
+        self.fresh = threading.Condition(self.lock)  # notified on every pose (_fresh_poses waits on it)
         self.poses: dict[str, PoseStamped] = {}
         self.clock_went_back = False  # a pose stamped well before the one it replaced (_on_pose)
         self.q = np.zeros(6)
@@ -202,6 +203,7 @@ class PolicyNode(Node):
                 arm.poses.clear()
                 arm.clock_went_back = True
             arm.poses[key] = msg
+            arm.fresh.notify_all()
 
     def _on_joints(self, msg: JointState, arm: _Arm) -> None:
         q = joint_positions_by_name(msg)
@@ -253,7 +255,8 @@ class PolicyNode(Node):
                 raise RuntimeError("the clock went back (the sim restarted?): episode abandoned")
             if all(k in poses and time_to_sec(poses[k].header.stamp) >= after for k in ("block", "target", "tool")):
                 return poses
-            time.sleep(0.005)
+            with arm.fresh:  # the next pose, or 5 ms (the clock is looked at between)
+                arm.fresh.wait(0.005)
         return None
 
     def _observe(self, poses):

@@ -92,20 +92,22 @@ def trajectory_arrays(msg: JointTrajectory, position_of: dict[str, int]):
     if len(msg.points) > MAX_TRAJECTORY_POINTS:
         raise ValueError(f"{len(msg.points)} points, at most {MAX_TRAJECTORY_POINTS}")
     order = [names.index(j) for j in JOINT_NAMES]
-    t, q, qd = [], [], []
-    for i, point in enumerate(msg.points):
-        if len(point.positions) != 6:
-            raise ValueError(f"point {i} has {len(point.positions)} positions, expected 6")
-        if len(point.velocities) not in (0, 6):
-            raise ValueError(f"point {i} has {len(point.velocities)} velocities, expected 0 or 6")
-        t.append(time_to_sec(point.time_from_start))
-        q.append([point.positions[k] for k in order])
-        qd.append([point.velocities[k] for k in order] if len(point.velocities) else None)
-    has_vel = [v is not None for v in qd]
-    if any(has_vel) and not all(has_vel):
+    points = msg.points
+    positions = [point.positions for point in points]
+    velocities = [point.velocities for point in points]
+    for i, p in enumerate(positions):
+        if len(p) != 6:
+            raise ValueError(f"point {i} has {len(p)} positions, expected 6")
+    with_vel = [len(v) for v in velocities]
+    for i, n in enumerate(with_vel):
+        if n not in (0, 6):
+            raise ValueError(f"point {i} has {n} velocities, expected 0 or 6")
+    if any(with_vel) and not all(with_vel):
         raise ValueError("either every point or no point carries velocities")
-    return (np.asarray(t, dtype=np.float64), np.asarray(q, dtype=np.float64).reshape(-1, 6),
-            np.asarray(qd, dtype=np.float64) if t and all(has_vel) else None)
+    t = np.array([d.sec + 1e-9 * d.nanosec for d in (point.time_from_start for point in points)], dtype=np.float64)
+    q = np.array(positions, dtype=np.float64).reshape(-1, 6)[:, order]
+    qd = np.array(velocities, dtype=np.float64).reshape(-1, 6)[:, order] if points and all(with_vel) else None
+    return t, q, qd
 
 
 class SimNode(Node):
