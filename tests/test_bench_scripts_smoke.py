@@ -92,6 +92,14 @@ def test_bench_ros_loop_tiny(tmp_path: Path, ros_env: dict[str, str]) -> None:
     assert numbers and all(math.isfinite(v) for v in numbers)
 
 
+def test_bench_executors_tiny(ros_env: dict[str, str]) -> None:
+    out = _bench("executors", "--messages", "200", "--rate", "200", "--rounds", "1", env=ros_env)
+    result = json.loads(next(l for l in out.splitlines() if l.startswith("RESULT "))[7:])
+    assert set(result) == {"events", "single", "multi"}, out
+    for row in result.values():  # every message taken, a finite positive CPU figure
+        assert row["lost_max"] == 0 and math.isfinite(row["cpu_ms_per_message"]) and row["cpu_ms_per_message"] > 0
+
+
 def test_bench_bags_tiny(ros_env: dict[str, str]) -> None:
     out = _bench("bags", "--duration", "3", "--rate", "100", "--play-seconds", "1", env=ros_env)
     assert "msg/s" in out or "messages" in out

@@ -55,7 +55,8 @@ class SimNodeConfig:
     Every subscriber pays for each message in rclpy's executor (the /clock alone, in every node
     on sim time), so the best cap depends on how many nodes share the cores: `seqrank up` sets 50
     for its seven processes (100 s of the demo's fine-tuning on 2 cores: 586 and 558 pushes at
-    50, 516 and 507 at 100; docs/benchmarks.md)."""
+    50, 516 and 507 at 100; on the EventsExecutor 656 and 830 at 50, 534 and 527 at 100;
+    docs/benchmarks.md)."""
     seed: int = 0
     """Seed of the first spawn and of the observation noise."""
     frame_id: str = "base"
