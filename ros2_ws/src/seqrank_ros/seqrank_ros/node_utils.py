@@ -198,9 +198,10 @@ def make_executor(kind: str = "events", threads: int = 1):
 
     ``events`` is rclpy's EventsExecutor (``rclpy.experimental``, in C++): one thread, callbacks
     dispatched as their events arrive, with no wait set rebuilt per callback. Measured here
-    (one node taking JointState and Clock messages at 500 a second each from another process):
-    0.25 ms of the process's CPU per message, against 0.59 ms with rclpy's SingleThreadedExecutor
-    and 1.49 ms with its MultiThreadedExecutor (4 threads); docs/benchmarks.md. ``single`` and
+    (tests/benchmarks/bench_executors.py: one node taking JointState and Clock messages at 1,000
+    a second from another process): 0.17 ms of the process's CPU per message, against 0.42 ms
+    with rclpy's SingleThreadedExecutor and 0.88 ms with its MultiThreadedExecutor (4 threads);
+    docs/benchmarks.md. ``single`` and
     ``multi`` (``threads`` threads) are rclpy's Python executors. ``SEQRANK_EXECUTOR=single`` in
     the environment spins every node that would take ``events`` with rclpy's SingleThreadedExecutor
     instead: the way back should the experimental executor misbehave on another machine.
@@ -240,7 +241,10 @@ class InThread:
     other messages (the motion node's push waits for the arm's joint states). Its callback is
     a coroutine instead, and awaits the call here; each time the executor resumes it, it waits at
     most ``poll_s`` for the thread (GIL released) before it yields the executor back to the
-    node's other callbacks. The call's exception, if any, is raised in the coroutine.
+    node's other callbacks. (The executors resume a yielded coroutine at once, with no wake-up
+    of their own: without the bounded wait it would spin a core, as a bare ``await`` on an rclpy
+    Future did, measured at 1.0 CPU second per second of waiting.) The call's exception, if any,
+    is raised in the coroutine.
     """
 
     def __init__(self, fn: Callable, *args, poll_s: float = 0.001, name: str = "in_thread") -> None:
