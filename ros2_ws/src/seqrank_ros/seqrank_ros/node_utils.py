@@ -193,8 +193,9 @@ def arm_exit_watchdog(timeout: float | None = None) -> None:
 EXECUTORS = ("events", "single", "multi")
 
 
-def make_executor(kind: str = "events", threads: int = 1):
-    """The executor ``run_node`` spins a node with.
+def make_executor(kind: str | None = None, threads: int = 1):
+    """The executor ``run_node`` spins a node with: ``kind``, or by default ``multi`` for a node
+    that asks for more than one thread and ``events`` for the others.
 
     ``events`` is rclpy's EventsExecutor (``rclpy.experimental``, in C++): one thread, callbacks
     dispatched as their events arrive, with no wait set rebuilt per callback. Measured here
@@ -206,6 +207,8 @@ def make_executor(kind: str = "events", threads: int = 1):
     the environment spins every node that would take ``events`` with rclpy's SingleThreadedExecutor
     instead: the way back should the experimental executor misbehave on another machine.
     """
+    if kind is None:
+        kind = "multi" if threads > 1 else "events"
     if kind not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {kind!r}")
     override = os.environ.get("SEQRANK_EXECUTOR", "")
@@ -301,7 +304,7 @@ def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | No
     node = None
     try:
         node = factory()
-        spinner = make_executor(executor or ("multi" if threads > 1 else "events"), threads)
+        spinner = make_executor(executor, threads)
         spinner.add_node(node)
         _spin(spinner, node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -374,7 +377,7 @@ def _run_draining(factory: Callable[[], Node], threads: int, args: list[str] | N
     node = None
     try:
         node = factory()
-        executor = make_executor(kind or ("multi" if threads > 1 else "events"), threads)
+        executor = make_executor(kind, threads)
         executor.add_node(node)
         _spin_until(executor, node, stop.is_set)
         progress = getattr(node, "progress", None)

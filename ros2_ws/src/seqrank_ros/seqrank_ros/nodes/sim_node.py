@@ -105,7 +105,7 @@ def trajectory_arrays(msg: JointTrajectory, position_of: dict[str, int]):
             raise ValueError(f"point {i} has {n} velocities, expected 0 or 6")
     if any(with_vel) and not all(with_vel):
         raise ValueError("either every point or no point carries velocities")
-    t = np.array([d.sec + 1e-9 * d.nanosec for d in (point.time_from_start for point in points)], dtype=np.float64)
+    t = np.array([time_to_sec(point.time_from_start) for point in points], dtype=np.float64)
     q = np.array(positions, dtype=np.float64).reshape(-1, 6)[:, order]
     qd = np.array(velocities, dtype=np.float64).reshape(-1, 6)[:, order] if points and all(with_vel) else None
     return t, q, qd
