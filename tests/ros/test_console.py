@@ -270,6 +270,51 @@ def test_terminal_console_through_a_pty(console_suite) -> None:
     assert child.exitstatus == 0, child.before
 
 
+def test_an_answer_given_before_discovery_waits_for_the_submit_service(console_suite, monkeypatch) -> None:
+    """A fresh console shows the latched query before DDS has matched /preference/submit (the pty
+    test above lost its first key press to that under CI load): the answer waits for the match,
+    up to service_timeout, and fails with a clear message only when no service comes."""
+    from seqrank_interfaces.srv import SubmitPreference
+    from seqrank_ros import names
+    from seqrank_ros.console.console_model import ConsoleConfig, ConsoleUnavailable
+    from seqrank_ros.console.console_node import ConsoleNode
+
+    probe = console_suite[0]
+    name = f"/console_race_{os.getpid()}/submit"
+    monkeypatch.setattr(names, "SUBMIT", name)  # a service nobody else offers
+    console = ConsoleNode(ConsoleConfig(service_timeout=2.0, plot=True), web=False, name="console_race")
+    probe.executor.add_node(console)
+    service = None
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(ConsoleUnavailable, match="not running"):
+            console.submit(1, SubmitPreference.Request.LEFT, "test")
+        assert time.monotonic() - t0 >= 1.9  # it waited for discovery, then gave up
+
+        answered = []
+
+        def answer(request, response):
+            answered.append(request.query_id)
+            response.accepted, response.feedback_count, response.pair_count = True, 7, 9
+            return response
+
+        def offer() -> None:
+            nonlocal service
+            service = probe.node.create_service(SubmitPreference, name, answer)
+
+        timer = threading.Timer(0.3, offer)  # the service appears after the answer was given
+        timer.start()
+        result = console.submit(5, SubmitPreference.Request.LEFT, "test")
+        timer.join()
+        assert result.accepted and (result.feedback_count, result.pair_count) == (7, 9) and answered == [5]
+    finally:
+        probe.executor.remove_node(console)
+        if service is not None:
+            probe.node.destroy_service(service)
+        console.close()
+        console.destroy_node()
+
+
 def _query(defender: int = 1, method: str = "root"):
     from seqrank_ros.console.console_model import ConsoleQuery, ShownSegment
 

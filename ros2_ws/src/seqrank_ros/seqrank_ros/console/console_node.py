@@ -45,6 +45,8 @@ def _jsonable(value):
 
 #: Seconds since a page's last /api/query for the console to count it as open (ConsoleNode.page_open).
 PAGE_OPEN_S = 60.0
+#: How often an answer given before discovery matched the submit service looks again.
+DISCOVERY_POLL_S = 0.02
 
 
 class ConsoleNode(Node):
@@ -156,13 +158,18 @@ class ConsoleNode(Node):
     # -- to the preference node (called from HTTP / terminal threads) ------------------------------
     def submit(self, query_id: int, label: int, source: str) -> AnswerResult:
         """SubmitPreference, waiting for the reply; ConsoleUnavailable if none comes in time."""
-        if not self._submit.service_is_ready():
-            raise ConsoleUnavailable("the preference node is not running (/preference/submit)")
+        # A fresh console can show a query (latched topic) before DDS discovery has matched the
+        # submit service; an answer given in that moment waits for the match, not fails.
+        deadline = time.monotonic() + self.config.service_timeout
+        while not self._submit.service_is_ready():
+            if time.monotonic() >= deadline or not self.context.ok():
+                raise ConsoleUnavailable("the preference node is not running (/preference/submit)")
+            time.sleep(DISCOVERY_POLL_S)
         done = threading.Event()
         future = self._submit.call_async(SubmitPreference.Request(query_id=query_id, label=label,
                                                                   source=source))
         future.add_done_callback(lambda _f: done.set())
-        if not done.wait(self.config.service_timeout):
+        if not done.wait(max(deadline - time.monotonic(), 0.5)):
             future.cancel()
             raise ConsoleUnavailable(f"no answer from /preference/submit in {self.config.service_timeout} s")
         res: SubmitPreference.Response = future.result()
