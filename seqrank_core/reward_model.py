@@ -250,6 +250,12 @@ class _PotentialMember(nn.Module):
         if next_obs is None:
             raise ValueError("the potential reward model needs each step's next observation")
         b = self.step_bound * torch.tanh(self.step(torch.cat([obs, one_hot, next_obs - obs], dim=-1)).squeeze(-1))
+        if obs.dim() >= 2 and obs.shape[-2] > 1 and torch.equal(next_obs[..., :-1, :], obs[..., 1:, :]):
+            # Segments [..., H, obs_dim] whose steps chain (the state after step t is the state
+            # of step t + 1, as every Segment's are): Phi once per state, H + 1 of them, instead
+            # of twice per step. The same values, 0.55x the potential network's work.
+            phi = self.phi(torch.cat([obs, next_obs[..., -1:, :]], dim=-2))
+            return phi[..., 1:] - phi[..., :-1] + b
         return self.phi(next_obs) - self.phi(obs) + b
 
 

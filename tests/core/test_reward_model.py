@@ -162,6 +162,29 @@ def test_potential_model_learns_a_telescoping_reward_and_no_loop_earns() -> None
                                   model.step_rewards(loop[:-1], loop_act, loop[1:]))
 
 
+def test_potential_model_computes_phi_once_per_state_of_chained_segments_with_the_same_values() -> None:
+    rng = np.random.default_rng(6)
+    obs, act, nxt = _walks(rng, 12)
+    assert np.array_equal(nxt[:, :-1], obs[:, 1:])  # the steps of a segment chain
+    model = RewardModel(OBS_DIM, N_ACTIONS, RewardModelConfig(hidden=16, inputs="potential"), seed=1)
+    member = model.members[0]
+    calls = []
+    member.potential.register_forward_hook(lambda _m, inputs, _out: calls.append(inputs[0].shape[:-1]))
+    per_step = model.step_rewards(obs.reshape(-1, OBS_DIM), act.reshape(-1), nxt.reshape(-1, OBS_DIM))
+    assert calls == [(12 * H,), (12 * H,)]  # steps one by one: Phi(s') and Phi(s)
+    calls.clear()
+    returns = model.segment_returns(obs, act, next_observations=nxt)
+    assert calls == [(12, H + 1)]  # chained: Phi once over the H + 1 states
+    np.testing.assert_allclose(returns, per_step.reshape(12, H).sum(-1), rtol=0, atol=1e-5)
+    broken = nxt.copy()
+    broken[3, 1] += 0.01  # not a chain any more: the general form, still right
+    calls.clear()
+    returns = model.segment_returns(obs, act, next_observations=broken)
+    assert calls == [(12, H), (12, H)]
+    expected = model.step_rewards(obs.reshape(-1, OBS_DIM), act.reshape(-1), broken.reshape(-1, OBS_DIM))
+    np.testing.assert_allclose(returns, expected.reshape(12, H).sum(-1), rtol=0, atol=1e-5)
+
+
 def test_potential_model_refuses_segments_without_next_observations() -> None:
     rng = np.random.default_rng(5)
     obs, act, nxt = _walks(rng, 4)
