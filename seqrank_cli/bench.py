@@ -32,6 +32,7 @@ SUMMARIES = {
     "motion": "push planning time (IK + Ruckig)",
     "sim": "push actions/s of the MuJoCo env",
     "ros_loop": "ROS loop vs in-process env throughput, push latency; --arms 1 2 ... for several arms",
+    "optim": "Adam's fused kernel against the plain loop: DQN update and reward-model training (a minute)",
     "executors": "CPU per message of rclpy's EventsExecutor, SingleThreaded and MultiThreaded executors",
     "bags": "recorder loss and throughput, player timing",
     "console": "console latency from pending query to page",

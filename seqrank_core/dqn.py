@@ -31,6 +31,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from seqrank_core.optim import adam, keep_kernel
+
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``reward_fn(observations float32[N, obs_dim], actions int64[N], next_observations
 float32[N, obs_dim]) -> float32[N]`` (a transition reward; ``RewardModel.step_rewards``)."""
@@ -267,7 +269,7 @@ class DQNAgent:
         self.target_network = QNetwork(obs_dim, n_actions, self.config.hidden_sizes)
         self.target_network.load_state_dict(self.q_network.state_dict())
         self.target_network.requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.q_network.parameters(), lr=self.config.learning_rate)
+        self.optimizer = adam(self.q_network.parameters(), lr=self.config.learning_rate)
         self.buffer = ReplayBuffer(self.config.buffer_size, obs_dim)
         self.update_count = 0  #: gradient steps taken so far
 
@@ -359,7 +361,9 @@ class DQNAgent:
         self.q_network.load_state_dict(state["q_network"])
         self.target_network.load_state_dict(state["target_network"])
         if load_optimizer:
+            fused = self.optimizer.param_groups[0].get("fused")
             self.optimizer.load_state_dict(state["optimizer"])
+            keep_kernel(self.optimizer, fused)
             self.update_count = int(state["update_count"])
         if load_replay and "replay" in state:
             self.buffer.load_state_dict(state["replay"])

@@ -42,6 +42,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from seqrank_core.optim import adam, keep_kernel
+
 __all__ = ["NORMALIZATIONS", "PairDataset", "REWARD_INPUTS", "RewardModel", "RewardModelConfig", "TrainReport"]
 
 REWARD_INPUTS = ("state_action", "potential")
@@ -421,12 +423,14 @@ class RewardModel:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(rng.integers(2**31)))
             optims = [
-                torch.optim.Adam(m.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+                adam(m.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
                 for m in self.members
             ]
         if cfg.keep_optimizer and self.optimizer_states is not None:
             for opt, state in zip(optims, self.optimizer_states):
+                fused = opt.param_groups[0].get("fused")
                 opt.load_state_dict(copy.deepcopy(state))  # load_state_dict would share its tensors
+                keep_kernel(opt, fused)
         loss_value = float("nan")
         epoch = 0
         for epoch in range(1, max_epochs + 1):

@@ -44,6 +44,14 @@ def test_bench_motion_small() -> None:
     assert "p99" in out and "unreachable" in out.lower()
 
 
+def test_bench_optim_small() -> None:
+    out = _bench("optim", "--rounds", "1", "--updates", "5", "--pairs", "40", "--segments", "20", "--epochs", "1")
+    result = json.loads(out.split("RESULT ", 1)[1])
+    for key in ("dqn_update_ms_plain", "dqn_update_ms_fused", "reward_train_s_plain", "reward_train_s_fused"):
+        assert math.isfinite(result[key]) and result[key] > 0, result
+    assert result["max_weight_diff"] < 1e-4  # the same algorithm, to float rounding
+
+
 def test_bench_sim_small() -> None:
     out = _bench("sim", "--actions", "10", "--profile", "nominal")
     assert re.search(r"actions/s", out) and "physics" in out
