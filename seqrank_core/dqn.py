@@ -31,7 +31,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from seqrank_core.optim import adam, keep_kernel
+from seqrank_core.optim import adam, load_state_keeping_kernel
 
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``reward_fn(observations float32[N, obs_dim], actions int64[N], next_observations
@@ -361,9 +361,7 @@ class DQNAgent:
         self.q_network.load_state_dict(state["q_network"])
         self.target_network.load_state_dict(state["target_network"])
         if load_optimizer:
-            fused = self.optimizer.param_groups[0].get("fused")
-            self.optimizer.load_state_dict(state["optimizer"])
-            keep_kernel(self.optimizer, fused)
+            load_state_keeping_kernel(self.optimizer, state["optimizer"])
             self.update_count = int(state["update_count"])
         if load_replay and "replay" in state:
             self.buffer.load_state_dict(state["replay"])

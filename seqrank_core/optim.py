@@ -13,7 +13,7 @@ from collections.abc import Iterable
 
 import torch
 
-__all__ = ["adam", "keep_kernel"]
+__all__ = ["adam", "load_state_keeping_kernel"]
 
 
 def adam(params: Iterable[torch.nn.Parameter], lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
@@ -25,10 +25,12 @@ def adam(params: Iterable[torch.nn.Parameter], lr: float, weight_decay: float = 
         return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
 
 
-def keep_kernel(optimizer: torch.optim.Optimizer, fused: bool) -> None:
-    """After ``load_state_dict`` (which takes the saved groups' options, ``fused`` among them):
-    keep the kernel this optimiser was built with, so an older checkpoint saved by the plain loop
-    does not switch a fused optimiser back to it."""
+def load_state_keeping_kernel(optimizer: torch.optim.Optimizer, state: dict) -> None:
+    """``optimizer.load_state_dict(state)``, keeping the kernel ``optimizer`` was built with.
+    ``load_state_dict`` takes the saved groups' options, ``fused`` among them, so without this an
+    older checkpoint saved by the plain loop would switch a fused optimiser back to it."""
+    fused = optimizer.param_groups[0].get("fused")
+    optimizer.load_state_dict(state)
     for group in optimizer.param_groups:
         if "fused" in group:
             group["fused"] = fused

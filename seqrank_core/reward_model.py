@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from seqrank_core.optim import adam, keep_kernel
+from seqrank_core.optim import adam, load_state_keeping_kernel
 
 __all__ = ["NORMALIZATIONS", "PairDataset", "REWARD_INPUTS", "RewardModel", "RewardModelConfig", "TrainReport"]
 
@@ -428,9 +428,8 @@ class RewardModel:
             ]
         if cfg.keep_optimizer and self.optimizer_states is not None:
             for opt, state in zip(optims, self.optimizer_states):
-                fused = opt.param_groups[0].get("fused")
-                opt.load_state_dict(copy.deepcopy(state))  # load_state_dict would share its tensors
-                keep_kernel(opt, fused)
+                # a deep copy: load_state_dict would share its tensors
+                load_state_keeping_kernel(opt, copy.deepcopy(state))
         loss_value = float("nan")
         epoch = 0
         for epoch in range(1, max_epochs + 1):

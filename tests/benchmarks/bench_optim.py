@@ -62,13 +62,13 @@ def _pairs(segments: int, pairs: int, seed: int = 2):
 
 
 def _train_seconds(kind: str, data, epochs: int) -> float:
+    import contextlib
     from unittest import mock
 
     import seqrank_core.reward_model as rm
 
     model = rm.RewardModel(10, 8, rm.RewardModelConfig(inputs="potential", target_accuracy=2.0), seed=0)
-    patch = mock.patch.object(rm, "adam", _plain) if kind == "plain" else mock.patch.object(rm, "adam", rm.adam)
-    with patch:
+    with mock.patch.object(rm, "adam", _plain) if kind == "plain" else contextlib.nullcontext():
         t0 = time.perf_counter()
         model.train(data, np.random.default_rng(3), epochs=epochs)
         return time.perf_counter() - t0
