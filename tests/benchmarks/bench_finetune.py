@@ -51,7 +51,19 @@ VARIANTS: dict[str, tuple[list[str], str]] = {
     "ens3": (["--reward-model-ensemble-size", "3"], "a 3-member reward ensemble, mean relabelling"),
     "ens3_pess1": (["--reward-model-ensemble-size", "3", "--pessimism-beta", "1.0"],
                    "a 3-member ensemble, relabelling with mean - 1.0 std"),
+    "true": (["--reward", "true"], "the true reward instead of the learned one: what 800 pushes allow at best"),
+    "warm_tui100": (["--init-reward-model", "true", "--dqn-target-update-interval", "100"],
+                    "warm start, and the target network copied every 100 pushes (default 500)"),
+    "true_tui100": (["--reward", "true", "--dqn-target-update-interval", "100"],
+                    "the true reward, the target network copied every 100 pushes"),
+    "ens3_pref": (["--reward-model-ensemble-size", "3", "--challenger-selection", "disagreement_pref"],
+                  "a 3-member ensemble; root's challenger the one whose win over the defender is most in doubt"),
+    "warm_a40": (["--init-reward-model", "true", "--answers-per-session", "40"],
+                 "warm start, and 40 answers a session instead of 20 (320 in all)"),
 }
+
+#: The variants of a plain `seqrank bench finetune` (the first table of docs/training.md).
+DEFAULT_VARIANTS = ["base", "gate40", "gate80", "eps0.1", "lr1e-4", "warm", "ens3", "ens3_pess1"]
 
 
 def zero_shot(seed: int, episodes: int) -> float:
@@ -64,7 +76,8 @@ def zero_shot(seed: int, episodes: int) -> float:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=list(VARIANTS),
+                        help=f"default: {' '.join(DEFAULT_VARIANTS)} (the rest are docs/training.md's probes)")
     parser.add_argument("--steps", type=int, default=800, help="fine-tuning pushes per run")
     parser.add_argument("--episodes", type=int, default=30, help="greedy evaluation episodes")
     parser.add_argument("--parallel", type=int, default=2)
