@@ -55,6 +55,8 @@ FINETUNE_SETS = (
     "preference.session_interval=100",
     "preference.answers_per_update=20",
 )
+#: Niceness of the zero-shot evaluation that runs beside the node suite's start (`nice -n`).
+ZERO_SHOT_NICE = 10
 #: --warm-start: the first reward model is the pre-training's (the checkpoint's), continued by
 #: each session; the paper (and --no-warm-start) re-initialises it.
 WARM_START_SETS = ("preference.reward_model_in={checkpoint}",)
@@ -129,9 +131,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"[demo] 1/3 zero-shot: {checkpoint.name} (pre-trained on nominal) on {args.profile}, "
           f"{args.episodes} greedy episodes, beside the node suite's start ...", flush=True)
     # In its own process, while the nodes start (mostly imports): the arm pushes within seconds.
+    # At a lower priority: the suite's start is what the first push waits for, and the
+    # evaluation's result is needed only when the fine-tuning ends.
     zero_proc = subprocess.Popen(
-        [sys.executable, "-m", "seqrank_cli.main", "eval", str(checkpoint), "--profile", args.profile,
-         "--episodes", str(args.episodes), "--seed", str(args.seed), "--json"],
+        ["nice", "-n", str(ZERO_SHOT_NICE), sys.executable, "-m", "seqrank_cli.main", "eval", str(checkpoint),
+         "--profile", args.profile, "--episodes", str(args.episodes), "--seed", str(args.seed), "--json"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     zero_box: dict = {}
 

@@ -47,6 +47,14 @@ class SimNodeConfig:
     """Rate of /clock in Hz of sim time (physics runs in between)."""
     fast_tick: float = 0.04
     """Sim seconds stepped between two /clock messages when real_time_factor is 0."""
+    fast_burst: float = 0.5
+    """When real_time_factor is 0, while a trajectory runs and for this long after its end (the
+    settling a push waits for): sim seconds of physics one tick steps, in one call (``SimArm.step``
+    loops them in C through ``mujoco.rollout``, bit-identical to stepping one by one), instead of
+    fast_tick. Fewer Python ticks per push leave the GIL and the cores to the node's callbacks
+    and to the other nodes: 1.44x the push rate of sim + motion + policy (docs/benchmarks.md).
+    A trajectory or a stop that comes during a burst starts at its end, as one that comes during
+    a tick starts at the tick's end. 0 turns bursts off. Unused at a real-time factor > 0."""
     pose_rate: float = 30.0
     """Rate of /block_pose, /target_pose and /sim/block_pose_true in Hz of the node's clock (a camera's rate)."""
     max_publish_rate: float = 100.0
@@ -71,10 +79,20 @@ class SimNodeConfig:
             raise ValueError(f"real_time_factor must be >= 0, got {self.real_time_factor}")
         if not (math.isfinite(self.fast_tick) and 0.0 < self.fast_tick <= 0.1):
             raise ValueError(f"fast_tick must be in (0, 0.1] s, got {self.fast_tick}")
+        if not (math.isfinite(self.fast_burst) and 0.0 <= self.fast_burst <= 2.0):
+            raise ValueError(f"fast_burst must be in [0, 2] s, got {self.fast_burst}")
         for name in ("joint_state_rate", "clock_rate", "pose_rate", "max_publish_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value <= 2000.0):
                 raise ValueError(f"{name} must be in (0, 2000] Hz, got {value}")
+
+
+def slice_steps(follower, now: float, tick_steps: int, burst_steps: int, hold: float) -> int:
+    """Physics steps of the sim loop's next slice at sim time ``now``: a burst while the
+    follower's trajectory runs and until ``hold`` seconds after its last point, else a tick."""
+    if burst_steps > tick_steps and not follower.done(now - hold):
+        return burst_steps
+    return tick_steps
 
 
 #: Most points a trajectory may have (a push has a few hundred; 100,000 is over 13 min at 8 ms).
@@ -181,6 +199,10 @@ class SimNode(Node):
         # physics per tick lets SimArm sample the trajectory for many steps at once.
         tick = self.config.fast_tick if self.config.real_time_factor == 0.0 else 1.0 / self.config.clock_rate
         steps_per_tick = max(1, int(round(tick / dt)))
+        # As fast as possible, a push's trajectory and its settling go in bursts (fast_burst).
+        burst_hold = self.config.fast_burst
+        burst_steps = (max(steps_per_tick, int(round(burst_hold / dt)))
+                       if self.config.real_time_factor == 0.0 and burst_hold > 0.0 else steps_per_tick)
         state_period = 1.0 / self.config.joint_state_rate
         # As fast as possible, the sim outruns real time many times over; publishing /clock and
         # the state topics at their sim-time rates would flood every subscriber (and the 2 cores
@@ -194,7 +216,7 @@ class SimNode(Node):
         wall0, sim0 = time.monotonic(), self.sim_time()
         while not self._stop_event.is_set() and self.context.ok():
             with self._lock:
-                self.arm.step(steps_per_tick)
+                self.arm.step(slice_steps(self.arm.follower, self.arm.time, steps_per_tick, burst_steps, burst_hold))
                 now = self.sim_time()
                 wall = time.monotonic()
                 if wall - last_clock_wall >= min_wall_gap:

@@ -1,0 +1,42 @@
+"""The sim node's bursts as fast as possible (``fast_burst``): which slices of physics are a
+burst, and the parameter's bounds. The pushes themselves run through bursts in every test of the
+suite that runs the sim at ``real_time_factor`` 0 (tests/ros/test_loop.py, test_arms.py, ...)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+
+def test_a_slice_is_a_burst_while_a_trajectory_runs_and_for_the_hold_after_it() -> None:
+    from seqrank_ros.nodes.sim_node import slice_steps
+    from seqrank_core.robot import HOME_Q
+    from sim.controller import TrajectoryFollower
+
+    follower = TrajectoryFollower(HOME_Q)
+    follower.reset(HOME_Q, time=0.0)
+    tick, burst, hold = 10, 125, 0.5
+    # Just after a reset the arm holds one point at t=0: the hold after it is still a burst.
+    assert slice_steps(follower, 0.2, tick, burst, hold) == burst
+    assert slice_steps(follower, 0.6, tick, burst, hold) == tick  # at rest: plain ticks
+    q1 = HOME_Q + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.02])
+    follower.set_trajectory([0.0, 1.0], [HOME_Q, q1], None, start_time=5.0)  # runs 5.0 to 6.0
+    # One stamped to start later (the motion node's start at once, stamp 0) is bursted up to.
+    assert slice_steps(follower, 4.9, tick, burst, hold) == burst
+    assert slice_steps(follower, 5.0, tick, burst, hold) == burst
+    assert slice_steps(follower, 5.99, tick, burst, hold) == burst
+    assert slice_steps(follower, 6.3, tick, burst, hold) == burst  # settling
+    assert slice_steps(follower, 6.5, tick, burst, hold) == tick
+    # Bursts off (fast_burst 0, or a real-time factor > 0: burst_steps is the tick).
+    assert slice_steps(follower, 5.5, tick, tick, 0.0) == tick
+    assert slice_steps(follower, 5.5, tick, tick, hold) == tick
+
+
+def test_fast_burst_is_bounded() -> None:
+    from seqrank_ros.nodes.sim_node import SimNodeConfig
+
+    assert SimNodeConfig().fast_burst == 0.5
+    assert SimNodeConfig(fast_burst=0.0).fast_burst == 0.0
+    for bad in (-0.1, 2.5, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="fast_burst must be in"):
+            SimNodeConfig(fast_burst=bad)
