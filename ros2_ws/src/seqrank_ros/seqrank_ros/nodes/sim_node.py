@@ -52,7 +52,7 @@ class SimNodeConfig:
     settling a push waits for): sim seconds of physics one tick steps, in one call (``SimArm.step``
     loops them in C through ``mujoco.rollout``, bit-identical to stepping one by one), instead of
     fast_tick. Fewer Python ticks per push leave the GIL and the cores to the node's callbacks
-    and to the other nodes: 1.44x the push rate of sim + motion + policy (docs/benchmarks.md).
+    and to the other nodes: 1.31x the push rate of sim + motion + policy (docs/benchmarks.md).
     A trajectory or a stop that comes during a burst starts at its end, as one that comes during
     a tick starts at the tick's end. 0 turns bursts off. Unused at a real-time factor > 0."""
     pose_rate: float = 30.0
