@@ -21,7 +21,7 @@ def test_a_slice_is_a_burst_while_a_trajectory_runs_and_for_the_hold_after_it() 
     assert slice_steps(follower, 0.6, tick, burst, hold) == tick  # at rest: plain ticks
     q1 = HOME_Q + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.02])
     follower.set_trajectory([0.0, 1.0], [HOME_Q, q1], None, start_time=5.0)  # runs 5.0 to 6.0
-    # One stamped to start later (the motion node's start at once, stamp 0) is bursted up to.
+    # A trajectory stamped to start later is bursted up to (the motion node's start at once).
     assert slice_steps(follower, 4.9, tick, burst, hold) == burst
     assert slice_steps(follower, 5.0, tick, burst, hold) == burst
     assert slice_steps(follower, 5.99, tick, burst, hold) == burst

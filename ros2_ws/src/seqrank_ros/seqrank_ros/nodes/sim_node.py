@@ -202,7 +202,7 @@ class SimNode(Node):
         # As fast as possible, a push's trajectory and its settling go in bursts (fast_burst).
         burst_hold = self.config.fast_burst
         burst_steps = (max(steps_per_tick, int(round(burst_hold / dt)))
-                       if self.config.real_time_factor == 0.0 and burst_hold > 0.0 else steps_per_tick)
+                       if self.config.real_time_factor == 0.0 else steps_per_tick)
         state_period = 1.0 / self.config.joint_state_rate
         # As fast as possible, the sim outruns real time many times over; publishing /clock and
         # the state topics at their sim-time rates would flood every subscriber (and the 2 cores
