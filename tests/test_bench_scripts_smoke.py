@@ -93,11 +93,16 @@ def test_bench_gap_tiny(tmp_path: Path) -> None:
 
 
 def test_bench_ros_loop_tiny(tmp_path: Path, ros_env: dict[str, str]) -> None:
-    _bench("ros_loop", "--seconds", "4", "--warmup", "3", "--pushes", "3", "--actions", "10",
-           "--json-out", str(tmp_path / "loop.json"), env=ros_env)
+    out = _bench("ros_loop", "--seconds", "4", "--warmup", "3", "--pushes", "3", "--actions", "10", "--trace",
+                 "--json-out", str(tmp_path / "loop.json"), env=ros_env)
     result = json.loads((tmp_path / "loop.json").read_text())
     numbers = [v for v in result.values() if isinstance(v, (int, float))]
     assert numbers and all(math.isfinite(v) for v in numbers)
+    # The traced loop: the nodes' marks make whole pushes, every stage of them finite.
+    stages = result["push_stages"]
+    assert stages["pushes"] >= 1 and "where a push's wall time goes" in out, out
+    assert all(math.isfinite(row["median_ms"]) and row["median_ms"] >= 0 for row in stages["stages"]
+               if (row["from"], row["to"]) != ("policy.accepted", "motion.state")), stages
 
 
 def test_bench_executors_tiny(ros_env: dict[str, str]) -> None:

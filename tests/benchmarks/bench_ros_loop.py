@@ -92,13 +92,24 @@ def ros_loop(seconds: float, warmup: float, arms: int = 1, sets: list[str] | Non
     return out
 
 
+def wait_done(future, timeout: float = 60.0) -> None:
+    """Block until the rclpy future is done (its done callback sets an Event: no busy wait that
+    takes the GIL from the probe's executor thread)."""
+    import threading
+
+    done = threading.Event()
+    future.add_done_callback(lambda _f: done.set())
+    if not done.wait(timeout):
+        raise AssertionError(f"no answer within {timeout} s")
+
+
 def push_latency(pushes: int, sets: list[str] | None = None) -> dict:
     """Pushes through /motion/push from a client (sim and motion only), each split where its wall
     time goes: goal sent -> accepted; -> the motion node's trajectory seen on the controller
     topic (it waited for joints and a block pose taken after the goal, then planned); -> the
     result (the sim ran the trajectory, the motion node saw the arm arrive and settle and took a
     block pose after that). Also the sim time one push takes, trajectory and idle running included."""
-    from rclpy.action import ActionClient
+    from seqrank_ros.node_utils import RaceFreeActionClient
     from rosgraph_msgs.msg import Clock
     from trajectory_msgs.msg import JointTrajectory
 
@@ -111,13 +122,13 @@ def push_latency(pushes: int, sets: list[str] | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         params = _params({"sim": {"ros__parameters": {"real_time_factor": 0.0}}}, sets)
         with running_nodes(["sim", "motion"], Path(tmp), params):
-            probe = Probe("bench_push")
+            probe = Probe("bench_push", executor="events")
             seen: dict = {"trajectory_at": None, "clock": 0.0}
             probe.node.create_subscription(JointTrajectory, names.JTC_TOPIC,
                                            lambda _m: seen.__setitem__("trajectory_at", time.perf_counter()), 10)
             probe.node.create_subscription(
                 Clock, names.CLOCK, lambda m: seen.__setitem__("clock", m.clock.sec + m.clock.nanosec * 1e-9), 10)
-            client = ActionClient(probe.node, Push, names.PUSH_ACTION)
+            client = RaceFreeActionClient(probe.node, Push, names.PUSH_ACTION)
             assert client.wait_for_server(timeout_sec=60)
             # Warm-up push, not timed: the first goal's response can be lost while the server's
             # reply writer is still matching the new client (DDS discovery), so resend it.
@@ -141,12 +152,10 @@ def push_latency(pushes: int, sets: list[str] | None = None) -> dict:
                 clock0 = seen["clock"]
                 t0 = time.perf_counter()
                 goal = client.send_goal_async(Push.Goal(heading_bin=int(rng.integers(8)), distance=0.05))
-                while not goal.done():
-                    time.sleep(0.0005)
+                wait_done(goal)
                 t1 = time.perf_counter()
                 res = goal.result().get_result_async()
-                while not res.done():
-                    time.sleep(0.0005)
+                wait_done(res)
                 t3 = time.perf_counter()
                 t2 = seen["trajectory_at"] if seen["trajectory_at"] is not None else float("nan")
                 rows.append((t3 - t0, t1 - t0, t2 - t1, t3 - t2, seen["clock"] - clock0))
@@ -157,6 +166,108 @@ def push_latency(pushes: int, sets: list[str] | None = None) -> dict:
             "push_accept_ms_median": ms(1), "push_accept_to_trajectory_ms_median": ms(2),
             "push_trajectory_to_result_ms_median": ms(3),
             "push_sim_seconds_median": float(np.median(a[:, 4]))}
+
+
+#: The stages of one push of the policy's loop, as seqrank_ros.trace marks them: (from, to).
+#: ``sim.burst.first`` / ``.last`` are the push's first and last burst of physics, and
+#: ``sim.publish.after`` the sim's first publish after the last one.
+STAGES = (("policy.goal", "motion.goal"), ("motion.goal", "policy.accepted"),
+          ("policy.accepted", "motion.state"), ("motion.state", "motion.planned"),
+          ("motion.planned", "motion.message"), ("motion.message", "motion.sent"),
+          ("motion.sent", "sim.trajectory"), ("sim.trajectory", "sim.burst.first"),
+          ("sim.burst.first", "sim.burst.last"), ("sim.burst.last", "sim.publish.after"),
+          ("sim.publish.after", "motion.arrived"), ("motion.arrived", "motion.succeeded"),
+          ("motion.succeeded", "policy.result"), ("policy.result", "policy.poses"),
+          ("policy.poses", "policy.observed"), ("policy.observed", "policy.goal.next"))
+#: What each stage is, for the printout.
+STAGE_NOTES = {
+    ("policy.accepted", "motion.state"): "the motion node waits for joints and a block pose taken after the goal",
+    ("motion.state", "motion.planned"): "planning (IK + Ruckig)",
+    ("motion.planned", "motion.message"): "the JointTrajectory message built",
+    ("motion.sent", "sim.trajectory"): "DDS, and the sim parsing and checking the trajectory",
+    ("sim.trajectory", "sim.burst.first"): "the first burst of physics",
+    ("sim.burst.first", "sim.burst.last"): "the other bursts (the trajectory and the hold after it)",
+    ("motion.message", "motion.sent"): "the message published (serialised)",
+    ("sim.burst.last", "sim.publish.after"): "the sim's publish of the settled state",
+    ("policy.result", "policy.poses"): "the policy waits for poses taken after the push",
+    ("policy.poses", "policy.observed"): "the learner takes the transition (a DQN update)",
+    ("policy.observed", "policy.goal.next"): "the transition published, the next action chosen",
+}
+
+
+def read_trace(folder: Path) -> list[tuple[int, str]]:
+    """Every mark of every process's ``*.trace`` file in ``folder``, in time order."""
+    events = []
+    for path in sorted(Path(folder).glob("*.trace")):
+        for line in path.read_text().splitlines():
+            t, _, name = line.partition(" ")
+            if name:
+                events.append((int(t), name))
+    events.sort()
+    return events
+
+
+def trace_stages(events: list[tuple[int, str]], skip: int = 20) -> dict:
+    """Per-push stage durations (ms) from seqrank_ros.trace marks of the one-arm loop: each push
+    runs from one ``policy.goal`` to the next; a push is counted when it has every stage (one
+    that failed, or ended an episode so that a ``policy.episode`` and a reset came before the next
+    goal, does not). The first ``skip`` (at most a fifth of them) are left out: the start-up. Returns ``{"pushes": n, "stages": [{"from", "to", "median_ms", "mean_ms"}],
+    "push_ms_median": ...}``."""
+    import bisect
+
+    publishes = [t for t, e in events if e == "sim.publish"]
+    pushes, current = [], None
+    for t, e in events:
+        if e == "policy.episode":  # the push before a reset: its last stage has the reset in it
+            current = None
+        elif e == "policy.goal":
+            if current is not None:
+                current["policy.goal.next"] = t
+                pushes.append(current)
+            current = {"policy.goal": t}
+        elif current is None or e == "sim.publish":
+            continue
+        elif e == "sim.burst":
+            current.setdefault("sim.burst.first", t)
+            current["sim.burst.last"] = t
+        else:
+            current.setdefault(e, t)
+    for p in pushes:
+        if "sim.burst.last" in p:
+            i = bisect.bisect_left(publishes, p["sim.burst.last"])
+            if i < len(publishes):
+                p["sim.publish.after"] = publishes[i]
+    needed = {name for stage in STAGES for name in stage}
+    done = [p for p in pushes[min(skip, len(pushes) // 5):] if needed <= p.keys()
+            and all(p[a] <= p[b] for a, b in STAGES if (a, b) != ("policy.accepted", "motion.state"))]
+    stages = []
+    for a, b in STAGES:
+        d = np.array([(p[b] - p[a]) / 1e6 for p in done]) if done else np.array([np.nan])
+        stages.append({"from": a, "to": b, "median_ms": float(np.median(d)), "mean_ms": float(np.mean(d))})
+    whole = [(p["policy.goal.next"] - p["policy.goal"]) / 1e6 for p in done]
+    return {"pushes": len(done), "stages": stages,
+            "push_ms_median": float(np.median(whole)) if whole else float("nan")}
+
+
+def traced_loop(seconds: float, warmup: float, sets: list[str] | None = None) -> dict:
+    """The one-arm loop with seqrank_ros.trace on in every node: where a push's wall time goes."""
+    with tempfile.TemporaryDirectory() as folder:
+        os.environ["SEQRANK_TRACE"] = folder  # the nodes' environment (running_nodes copies it)
+        try:
+            got = ros_loop(seconds, warmup, 1, sets)
+        finally:
+            del os.environ["SEQRANK_TRACE"]
+        stages = trace_stages(read_trace(Path(folder)))
+    return {"traced_ros_actions_per_s": got["ros_actions_per_s"], "push_stages": stages}
+
+
+def print_stages(stages: dict) -> None:
+    print(f"where a push's wall time goes ({stages['pushes']} pushes, seqrank_ros.trace; "
+          f"median push {stages['push_ms_median']:.1f} ms):")
+    for row in stages["stages"]:
+        note = STAGE_NOTES.get((row["from"], row["to"]), "")
+        print(f"  {row['from']:>18} -> {row['to']:<18} median {row['median_ms']:6.2f} ms  "
+              f"mean {row['mean_ms']:6.2f} ms  {note}")
 
 
 def main() -> int:
@@ -174,8 +285,11 @@ def main() -> int:
                          "without it (an A/B pair in one run); env:NAME=VALUE sets an environment "
                          "variable of the nodes instead, e.g. env:SEQRANK_EXECUTOR=single")
     ap.add_argument("--rounds", type=int, default=1, help="passes over --arms (alternating, for the noise)")
+    ap.add_argument("--trace", action="store_true",
+                    help="also run the one-arm loop once with seqrank_ros.trace on in every node, and "
+                         "print where a push's wall time goes, stage by stage")
     ap.add_argument("--json-out", default=None)
-    ap.add_argument("--phase", choices=("in_process", "loop", "latency"), default=None,
+    ap.add_argument("--phase", choices=("in_process", "loop", "latency", "trace"), default=None,
                     help=argparse.SUPPRESS)  # one measurement in a fresh process (one rclpy init each)
     args = ap.parse_args()
     import torch
@@ -184,7 +298,8 @@ def main() -> int:
     if args.phase:
         fn = {"in_process": lambda: {"in_process_actions_per_s": in_process(args.actions)},
               "loop": lambda: ros_loop(args.seconds, args.warmup, args.arms[0], args.set),
-              "latency": lambda: push_latency(args.pushes, args.set)}[args.phase]
+              "latency": lambda: push_latency(args.pushes, args.set),
+              "trace": lambda: traced_loop(args.seconds, args.warmup, args.set)}[args.phase]
         print("RESULT " + json.dumps(fn()))
         return 0
     import subprocess
@@ -218,7 +333,8 @@ def main() -> int:
     variants = [""] + ([args.ab] if args.ab else [])
     ab: dict[str, list[float]] = {}
     phases = ([("in_process", 1, "")] + [("loop", k, v) for _ in range(args.rounds) for k in args.arms
-                                         for v in variants] + [("latency", 1, "")])
+                                         for v in variants] + [("latency", 1, "")]
+              + ([("trace", 1, "")] if args.trace else []))
     for phase, arms, variant in phases:
         got = phase_run(phase, arms, variant)
         if got is None:
@@ -249,7 +365,10 @@ def main() -> int:
         result["cpu_percent_of_one_core_by_arms"] = {str(k): v for k, v in cpu_by_arms.items()}
         result["cores"] = os.cpu_count()
     for k, v in result.items():
-        print(f"{k}: {round(v, 3) if isinstance(v, float) else v}")
+        if k != "push_stages":
+            print(f"{k}: {round(v, 3) if isinstance(v, float) else v}")
+    if "push_stages" in result:
+        print_stages(result["push_stages"])
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(result, indent=2))
     return 0

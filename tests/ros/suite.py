@@ -62,13 +62,19 @@ def console_port(log: Path, timeout: float = 60.0) -> int:
 class Probe:
     """An rclpy node in the test process, spun in a background thread."""
 
-    def __init__(self, name: str = "test_probe") -> None:
+    def __init__(self, name: str = "test_probe", executor: str = "multi") -> None:
+        """``executor``: rclpy's MultiThreadedExecutor with 2 threads (``multi``), or the nodes'
+        EventsExecutor (``events``) for a probe that must keep up with a fast sim's topics
+        (bench_ros_loop's push latency: on ``multi`` the probe fell behind the sim's /clock and
+        trajectories, and some pushes seemed to take seconds that the nodes had done in 25 ms)."""
         import rclpy
         from rclpy.executors import MultiThreadedExecutor
 
+        from seqrank_ros.node_utils import make_executor
+
         rclpy.init()
         self.node = rclpy.create_node(name)
-        self.executor = MultiThreadedExecutor(num_threads=2)
+        self.executor = MultiThreadedExecutor(num_threads=2) if executor == "multi" else make_executor(executor)
         self.executor.add_node(self.node)
         self._running = True
         self._thread = threading.Thread(target=self._spin, daemon=True)

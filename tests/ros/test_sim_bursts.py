@@ -1,5 +1,5 @@
 """The sim node's bursts as fast as possible (``fast_burst``): which slices of physics are a
-burst, and the parameter's bounds. The pushes themselves run through bursts in every test of the
+burst, and the parameter's bounds; and the publishes soon after a push's end (``fast_followup``). The pushes themselves run through bursts in every test of the
 suite that runs the sim at ``real_time_factor`` 0 (tests/ros/test_loop.py, test_arms.py, ...)."""
 
 from __future__ import annotations
@@ -40,3 +40,20 @@ def test_fast_burst_is_bounded() -> None:
     for bad in (-0.1, 2.5, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="fast_burst must be in"):
             SimNodeConfig(fast_burst=bad)
+
+
+def test_followup_publishes_come_sooner_then_back_off_to_the_cap() -> None:
+    from seqrank_ros.nodes.sim_node import SimNodeConfig, next_gap
+
+    cap_gap = 0.01  # max_publish_rate 100
+    gaps, gap = [], 0.001  # the first gap after the push's end (published at once) or a reset
+    for _ in range(6):
+        gaps.append(gap)
+        gap = next_gap(gap, cap_gap)
+    assert gaps == pytest.approx([0.001, 0.002, 0.004, 0.008, 0.01, 0.01])
+    assert next_gap(cap_gap, cap_gap) == cap_gap  # the cap alone (fast_followup 0) stays the cap
+    assert next_gap(0.0, 0.0) == 0.0  # at real time: every message at its rate
+    assert SimNodeConfig().fast_followup == 0.001
+    for bad in (-0.001, 0.2, float("nan")):
+        with pytest.raises(ValueError, match="fast_followup must be in"):
+            SimNodeConfig(fast_followup=bad)

@@ -32,7 +32,7 @@ from seqrank_core.motion import MotionConfig, OutsideWorkspaceError, PushPlanner
 from seqrank_core.robot import JOINT_NAMES
 from seqrank_interfaces.action import Push
 from seqrank_ros.conversions import time_to_sec, yaw_of
-from seqrank_ros import names
+from seqrank_ros import names, trace
 from seqrank_ros.node_utils import Diagnostics, InThread, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_pose, check_push_goal, check_speed_scaling, ur5_joint_positions
@@ -181,6 +181,7 @@ class MotionNode(Node):
         self.get_logger().warning(f"message dropped: {reason}", throttle_duration_sec=5.0)
 
     def _on_goal(self, goal: Push.Goal) -> GoalResponse:
+        trace.mark("motion.goal")
         try:
             check_push_goal(goal, self.config.max_distance)
         except ValueError as exc:
@@ -239,6 +240,7 @@ class MotionNode(Node):
 
     def _push(self, handle) -> Push.Result:
         goal: Push.Goal = handle.request
+        trace.mark("motion.execute")
         result = Push.Result()
         feedback = Push.Feedback(phase="planning", progress=0.0)
         handle.publish_feedback(feedback)
@@ -261,6 +263,7 @@ class MotionNode(Node):
                                   "(is the driver publishing, with stamps on the node's clock?)")
             return result
         q0, block = state
+        trace.mark("motion.state")
         result.block_pose_before = block.pose
         distance = goal.distance if goal.distance > 0 else self.config.default_distance
         block_xy = np.array([block.pose.position.x, block.pose.position.y])
@@ -279,11 +282,14 @@ class MotionNode(Node):
             result.message = f"unreachable: {exc}"
             return result
 
+        trace.mark("motion.planned")
         clock = self.get_clock()
         msg = trajectory_msg(traj)
+        trace.mark("motion.message")
         start = clock.now().nanoseconds * 1e-9
         wall_deadline = time.monotonic() + self.config.timeout_margin
         self._traj_pub.publish(msg)  # header stamp 0: start now
+        trace.mark("motion.sent")
         duration = traj.duration
         deadline = start + duration + self.config.settle_time + self.config.timeout_margin
         paused_for = 0.0
@@ -336,6 +342,7 @@ class MotionNode(Node):
                 self._fresh.wait(POLL_S)
         # The block where it came to rest: a pose taken after the settle time, if one comes
         # (stamped at or after its end; the one that came with the clock that ended it will do).
+        trace.mark("motion.arrived")
         with self._lock:
             after = self._block
         if arrived:
@@ -354,6 +361,7 @@ class MotionNode(Node):
                    else "the node clock stopped" if stalled else "timeout")
             result.message = f"{why}: joints {err:.3f} rad from the goal after {result.duration:.1f} s"
             return result
+        trace.mark("motion.succeeded")
         handle.succeed()
         result.success = True
         result.message = (f"pushed heading {goal.heading_bin} by {distance:.3f} m; block moved "

@@ -51,7 +51,7 @@ from seqrank_interfaces.action import Push
 from seqrank_interfaces.msg import EpisodeSummary, RewardModel, Transition
 from seqrank_interfaces.srv import ResetEpisode
 from seqrank_ros.conversions import joint_positions_by_name, time_to_sec, transition_to_msg, yaw_of
-from seqrank_ros import names
+from seqrank_ros import names, trace
 from seqrank_ros.node_utils import LATCHED, Diagnostics, RaceFreeActionClient, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_pose, load_reward_model
@@ -360,6 +360,7 @@ class PolicyNode(Node):
         return max(self._now(arm), time_to_sec(res.block_pose.header.stamp))
 
     def _episode(self, arm: _Arm) -> None:
+        trace.mark("policy.episode")
         self._take_episode(arm)
         started = self._start_episode(arm)
         if started is None:
@@ -385,15 +386,19 @@ class PolicyNode(Node):
             with arm.lock:
                 q_before = arm.q.copy()
             goal = Push.Goal(heading_bin=action, distance=self.config.push_distance)
+            trace.mark("policy.goal")
             handle = self._wait(arm.push.send_goal_async(goal), 10.0)
+            trace.mark("policy.accepted")
             if handle is None or not handle.accepted:
                 raise RuntimeError("push goal not accepted")
             result = self._wait(handle.get_result_async(), self.config.push_timeout)
+            trace.mark("policy.result")
             if result is None:
                 raise RuntimeError(f"no push result within {self.config.push_timeout} s")
             poses = self._fresh_poses(arm, self._now(arm))
             if poses is None:
                 raise RuntimeError("no fresh poses after the push")
+            trace.mark("policy.poses")
             next_obs, block_after, target = self._observe(poses)
             outcome = self.task.outcome(block, block_after, target, step + 1)
             block = block_after
@@ -403,6 +408,7 @@ class PolicyNode(Node):
                 arm.in_episode = True
                 self._resume_episode = max(self._resume_episode, arm.episode + 1)
                 steps = self.total_steps
+            trace.mark("policy.observed")
             true_return += outcome.reward
             learned_return += learned
             self._publish_transition(arm, step, obs, action, next_obs, outcome.reward, learned, outcome.terminated,

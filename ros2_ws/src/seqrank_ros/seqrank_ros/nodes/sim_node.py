@@ -25,7 +25,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from seqrank_core.robot import JOINT_NAMES
 from seqrank_interfaces.srv import ResetEpisode
-from seqrank_ros import names
+from seqrank_ros import names, trace
 from seqrank_ros.conversions import pose_msg, sec_to_time, time_to_sec, yaw_quat_wxyz
 from seqrank_ros.node_utils import LATCHED, Diagnostics, run_node, stream_qos
 from seqrank_ros.params import declare_config
@@ -55,6 +55,15 @@ class SimNodeConfig:
     and to the other nodes: 1.31x the push rate of sim + motion + policy (docs/benchmarks.md).
     A trajectory or a stop that comes during a burst starts at its end, as one that comes during
     a tick starts at the tick's end. 0 turns bursts off. Unused at a real-time factor > 0."""
+    fast_followup: float = 0.001
+    """When running faster than real time, the wall gap (s) before the second publish after a
+    push's last burst or a reset; it doubles with each publish up to the cap's 1 /
+    max_publish_rate. The state that ends a burst, and the scene after a reset, go out at once,
+    past the cap. The consumer's next request usually follows within a few milliseconds: the
+    policy's next goal, for which the motion node waits for a joint state taken after it. That
+    joint state came up to a whole slot later under the cap alone (7.8 ms of a 30 ms push at 100
+    a second), and now comes at most as long after the goal as the goal came after the push's
+    end. Each push adds about 4 publishes. 0 turns it off: the cap alone."""
     pose_rate: float = 30.0
     """Rate of /block_pose, /target_pose and /sim/block_pose_true in Hz of the node's clock (a camera's rate)."""
     max_publish_rate: float = 100.0
@@ -81,6 +90,8 @@ class SimNodeConfig:
             raise ValueError(f"fast_tick must be in (0, 0.1] s, got {self.fast_tick}")
         if not (math.isfinite(self.fast_burst) and 0.0 <= self.fast_burst <= 2.0):
             raise ValueError(f"fast_burst must be in [0, 2] s, got {self.fast_burst}")
+        if not (math.isfinite(self.fast_followup) and 0.0 <= self.fast_followup <= 0.1):
+            raise ValueError(f"fast_followup must be in [0, 0.1] s, got {self.fast_followup}")
         for name in ("joint_state_rate", "clock_rate", "pose_rate", "max_publish_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value <= 2000.0):
@@ -93,6 +104,12 @@ def slice_steps(follower, now: float, tick_steps: int, burst_steps: int, hold: f
     if burst_steps > tick_steps and not follower.done(now - hold):
         return burst_steps
     return tick_steps
+
+
+def next_gap(gap: float, cap_gap: float) -> float:
+    """The wall gap before the next publish after one at ``gap`` (fast_followup): doubled, up to
+    the cap's ``cap_gap``."""
+    return min(2.0 * gap, cap_gap)
 
 
 #: Most points a trajectory may have (a push has a few hundred; 100,000 is over 13 min at 8 ms).
@@ -140,6 +157,7 @@ class SimNode(Node):
         self._clock_offset = 0.0  # sim clock = offset + arm.time (arm time restarts each reset)
         self._program_running = True
         self._paused_remainder = None  # (t, q, qd) left of a trajectory interrupted by pause
+        self._reset_pending = False  # a reset since the last publish (fast_followup)
         self._refused = 0
         self._executed = 0
         self._position_of = {name: i for i, name in enumerate(JOINT_NAMES)}
@@ -211,15 +229,30 @@ class SimNode(Node):
         rtf = self.config.real_time_factor
         min_wall_gap = 0.0 if 0.0 < rtf <= 1.0 else 1.0 / self.config.max_publish_rate
         pose_period = 1.0 / self.config.pose_rate
+        followup = self.config.fast_followup if min_wall_gap > 0.0 else 0.0
+        gap = min_wall_gap  # the wall gap before the next publish: the cap's, or a follow-up's
         next_state = next_pose = 0.0
         last_clock_wall = -1.0
         wall0, sim0 = time.monotonic(), self.sim_time()
         while not self._stop_event.is_set() and self.context.ok():
             with self._lock:
-                self.arm.step(slice_steps(self.arm.follower, self.arm.time, steps_per_tick, burst_steps, burst_hold))
+                n = slice_steps(self.arm.follower, self.arm.time, steps_per_tick, burst_steps, burst_hold)
+                self.arm.step(n)
+                if n > steps_per_tick:
+                    trace.mark("sim.burst")
                 now = self.sim_time()
                 wall = time.monotonic()
-                if wall - last_clock_wall >= min_wall_gap:
+                now_at_once = False
+                if followup > 0.0 and (self._reset_pending or (
+                        n > steps_per_tick and slice_steps(self.arm.follower, self.arm.time, steps_per_tick,
+                                                           burst_steps, burst_hold) == steps_per_tick)):
+                    # The push's last burst, or a reset: its state goes out now, and the next
+                    # ones soon after (fast_followup).
+                    now_at_once, gap, self._reset_pending = True, followup, False
+                if now_at_once or wall - last_clock_wall >= gap:
+                    if not now_at_once:
+                        gap = next_gap(gap, min_wall_gap)
+                    trace.mark("sim.publish")
                     self._clock_pub.publish(Clock(clock=sec_to_time(now)))
                     last_clock_wall = wall
                     if now + 1e-9 >= next_state:
@@ -305,6 +338,7 @@ class SimNode(Node):
                 self._refuse(str(exc))
                 return
             self._executed += 1
+            trace.mark("sim.trajectory")
 
     def _refuse(self, reason: str) -> None:
         self._refused += 1
@@ -376,6 +410,7 @@ class SimNode(Node):
                 self.arm.reset(rng, block_xy=block, target_xy=target)
                 self._clock_offset = offset
                 self._paused_remainder = None
+                self._reset_pending = True  # the physics loop publishes the new scene at once
             except ValueError as exc:
                 res.success, res.message = False, str(exc)
                 return res
