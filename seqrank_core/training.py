@@ -171,8 +171,8 @@ class TrainConfig:
     env_worker: bool = True
     """Run the training env in a worker process and take each DQN step while the next push runs
     (the two cores overlap). The DQN step of transition t then follows the action of step t+1: a
-    policy one gradient step older than in process (``--env-worker false``: strictly sequential, as the
-    policy node acts)."""
+    policy one gradient step older than in process (``--env-worker false``: strictly sequential).
+    The policy node acts as here: it takes the step once the arm's next push is under way."""
     envs: int = 2
     """Training envs stepped side by side, each in its own worker process (with ``env_worker``),
     as ``seqrank up --arms K`` runs K arms for one policy (default 2: the two cores of the machine

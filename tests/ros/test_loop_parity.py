@@ -3,8 +3,10 @@
 The node-style run calls the core objects exactly as the nodes do, through the nodes' own
 message conversions (``/policy/transition``, ``Segment``, ``/reward_model``), the durable label
 store of the preference node, B-Pref's margin from episode summaries as the teacher node keeps
-it, and the reward model taken between pushes as the policy node takes it; only DDS is left
-out (in process, so the two runs are deterministic and comparable step by step).
+it, the reward model taken between pushes as the policy node takes it, and each DQN step taken
+once the next push is under way, as the policy node takes it and ``seqrank train`` does with its
+env in a worker (its default); only DDS is left out (in process, so the two runs are
+deterministic and comparable step by step).
 
 Also: every node's declared parameter defaults are the core dataclasses' defaults, and the
 preference node's shipped schedule (defaults.yaml) is ``seqrank train``'s.
@@ -36,7 +38,7 @@ def _config(tmp_path: Path, method: str, min_reward_answers: int = 0) -> TrainCo
     return TrainConfig(
         steps=700, method=method, min_reward_answers=min_reward_answers, out_dir=str(tmp_path / "train"), feedback_start=120, feedback_interval=90,
         answers_per_session=6, feedback_budget=30, segment_length=5, eval_interval=0, final_eval_episodes=2,
-        checkpoint_interval=0, save_replay=False, eval_workers=0, env_worker=False, envs=1,
+        checkpoint_interval=0, save_replay=False, eval_workers=0, env_worker=True, envs=1,
         dqn=DQNConfig(hidden_sizes=(32,), batch_size=32, learning_starts=100, target_update_interval=100),
         reward_model=RewardModelConfig(hidden=16, max_epochs=20))
 
@@ -70,11 +72,16 @@ def _node_style_run(config: TrainConfig, store: Path) -> tuple[list[tuple], Acti
     trace = []
     obs, _ = env.reset(seed=config.seed)
     episode, ep_step, ep_return = 0, 0, 0.0
+    updates_due = 0
     for step in range(1, config.steps + 1):
         action = learner.act(obs)  # policy node
+        while updates_due:  # policy node: the last transition's DQN step, once the push is under way
+            learner.learn()
+            updates_due -= 1
         next_obs, _, terminated, truncated, info = env.step(action)  # the arm
         reward = float(info["true_reward"])
-        learned = learner.observe(obs, action, next_obs, terminated, reward).learned_reward
+        got = learner.observe(obs, action, next_obs, terminated, reward, defer_update=True)
+        learned, updates_due = got.learned_reward, updates_due + got.update_due
         msg = transition_to_msg(episode, ep_step, obs, action, next_obs, reward, learned, terminated,
                                 truncated, bool(info["success"]), True, None)
         service.add_transition(**transition_from_msg(msg, obs_dim, n_actions))  # preference node
@@ -94,6 +101,9 @@ def _node_style_run(config: TrainConfig, store: Path) -> tuple[list[tuple], Acti
                                            latched[-1].feedback_count)
         s = service.status()
         trace.append((step, s.feedback_count, s.pair_count, learner.reward_model_version))
+    while updates_due:  # policy node: at max_steps
+        learner.learn()
+        updates_due -= 1
     service.close()
     return trace, learner
 

@@ -126,6 +126,7 @@ class _Arm:
         self.joint_stamp: float | None = None  # stamp of the newest joint state (the arm's time)
         self.episode = 0  # the episode it runs (taken from PolicyNode._take_episode)
         self.in_episode = False  # a transition of self.episode has gone out
+        self.updates_due = 0  # DQN steps of its last transition, taken while its next push runs
         self.push: RaceFreeActionClient | None = None
         self.reset = None
         self.thread: threading.Thread | None = None
@@ -306,6 +307,7 @@ class PolicyNode(Node):
             return
         while not self._stop.is_set():
             if self.config.max_steps and self.total_steps >= self.config.max_steps:
+                self._learn_due(arm)  # the last transition's (as `seqrank train` ends)
                 self.get_logger().info(f"max_steps {self.config.max_steps} reached; idle")
                 self._save_checkpoint()
                 return
@@ -391,6 +393,7 @@ class PolicyNode(Node):
             trace.mark("policy.accepted")
             if handle is None or not handle.accepted:
                 raise RuntimeError("push goal not accepted")
+            self._learn_due(arm)  # the last transition's gradient step, while the push runs
             result = self._wait(handle.get_result_async(), self.config.push_timeout)
             trace.mark("policy.result")
             if result is None:
@@ -404,7 +407,10 @@ class PolicyNode(Node):
             block = block_after
             success = outcome.success
             with self._state_lock:
-                learned = self.learner.observe(obs, action, next_obs, outcome.terminated, outcome.reward).learned_reward
+                step_result = self.learner.observe(obs, action, next_obs, outcome.terminated, outcome.reward,
+                                                   defer_update=True)
+                learned = step_result.learned_reward
+                arm.updates_due += step_result.update_due
                 arm.in_episode = True
                 self._resume_episode = max(self._resume_episode, arm.episode + 1)
                 steps = self.total_steps
@@ -429,6 +435,18 @@ class PolicyNode(Node):
         with self._state_lock:
             self._recent_success = (self._recent_success + [success])[-20:]
         self._end_episode(arm)
+
+    def _learn_due(self, arm: _Arm) -> None:
+        """The DQN steps due after the arm's last transition. The learner defers them
+        (``observe(defer_update=True)``) and the loop takes them once the arm's next push is
+        under way, as `seqrank train` takes them while its env worker runs the next push: the
+        step of transition t follows the action of step t+1 (one gradient step of policy lag),
+        and a push's wall time no longer includes it (2.4 ms of 22 in the one-arm loop,
+        docs/benchmarks.md)."""
+        with self._state_lock:
+            while arm.updates_due:
+                self.learner.learn()
+                arm.updates_due -= 1
 
     def _publish_transition(self, arm, step, obs, action, next_obs, reward, learned, terminated,
                             truncated, success, push_ok, q) -> None:
