@@ -190,7 +190,7 @@ STAGE_NOTES = {
     ("motion.message", "motion.sent"): "the message published (serialised)",
     ("sim.burst.last", "sim.publish.after"): "the sim's publish of the settled state",
     ("policy.result", "policy.poses"): "the policy waits for poses taken after the push",
-    ("policy.poses", "policy.observed"): "the learner takes the transition (a DQN update)",
+    ("policy.poses", "policy.observed"): "the learner stores the transition (its DQN step runs during the next push)",
     ("policy.observed", "policy.goal.next"): "the transition published, the next action chosen",
 }
 
