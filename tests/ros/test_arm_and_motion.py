@@ -230,12 +230,22 @@ def test_push_action_moves_the_block_along_the_heading(suite) -> None:
     probe, state, _, _ = suite
     from seqrank_interfaces.srv import ResetEpisode
 
+    from seqrank_interfaces.action import Push
+
+    # The phases as the feedback topic carries them. rclpy's ActionClient forgets a goal's
+    # feedback callback once its result is in, and the topic and the result service are
+    # separate channels: on a fast machine the result was often handled first (the probe spins
+    # two threads) and the last feedback never reached the client's callback.
+    topic = "/motion/push/_action/feedback"
+    phases: list[str] = []
+    probe.node.create_subscription(Push.Impl.FeedbackMessage, topic, lambda m: phases.append(m.feedback.phase), 10)
+    probe.wait_for(lambda: probe.node.count_publishers(topic) > 0, 30, "the motion node's feedback publisher")
     reset = probe.call(ResetEpisode, "/sim/reset_episode", ResetEpisode.Request(seed=11))
     # Stamped after the reset: the last pose before it can carry the reset's own stamp.
     stamp = reset.block_pose.header.stamp.sec + 1e-9 * reset.block_pose.header.stamp.nanosec
     probe.wait_for(lambda: state["block_stamp"] > stamp, 30, "a /block_pose after the reset")
     before = state["block"].copy()
-    result, phases = _push(probe, heading=2)  # +y
+    result, _ = _push(probe, heading=2)  # +y
     assert result is not None and result.success, result.message if result else "rejected"
     done = state["stamp"]  # the block settled before the result: a pose stamped after this shows it
     probe.wait_for(lambda: state["block_stamp"] > done, 30, "a /block_pose after the push")
@@ -243,8 +253,7 @@ def test_push_action_moves_the_block_along_the_heading(suite) -> None:
     # The cube's yaw is random, so it may slide sideways a little; it must go along +y.
     assert 0.03 <= moved[1] <= 0.07 and abs(moved[0]) < 0.03, moved
     assert result.block_displacement.y == pytest.approx(moved[1], abs=0.01)
-    # The feedback topic and the result service are separate channels: under load the result can
-    # be handled first. The node announces every phase, settling last, before the result.
+    # The node announces every phase, settling last, before the result.
     probe.wait_for(lambda: "settling" in phases, 30, f"the push's last feedback (so far {phases})")
     assert "planning" in phases and [p for p in phases if p != "planning"] == [
         "approach", "descend", "push", "retreat", "settling"], phases  # each once, in order

@@ -14,7 +14,7 @@ of the policy's loop:
 the goal are in), ``motion.planned``, ``motion.message`` (the trajectory message is built),
 ``motion.sent``, ``sim.trajectory`` (the sim took it), ``sim.burst`` (each burst of physics,
 fast_burst), ``sim.publish`` (each publish of /clock and the state topics), ``motion.arrived``
-(the arm arrived and settled), ``motion.succeeded``, ``policy.result``, ``policy.poses`` (poses
+(the wait for the arm ended: it arrived and settled, or the push failed), ``motion.succeeded``, ``policy.result``, ``policy.poses`` (poses
 taken after the push), ``policy.observed`` (the learner took the transition).
 """
 
