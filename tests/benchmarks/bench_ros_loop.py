@@ -211,8 +211,8 @@ def trace_stages(events: list[tuple[int, str]], skip: int = 20) -> dict:
     """Per-push stage durations (ms) from seqrank_ros.trace marks of the one-arm loop: each push
     runs from one ``policy.goal`` to the next; a push is counted when it has every stage (one
     that failed, or ended an episode so that a ``policy.episode`` and a reset came before the next
-    goal, does not). The first ``skip`` (at most a fifth of them) are left out: the start-up. Returns ``{"pushes": n, "stages": [{"from", "to", "median_ms", "mean_ms"}],
-    "push_ms_median": ...}``."""
+    goal, does not). The first ``skip`` (at most a fifth of them) are left out: the start-up.
+    Returns ``{"pushes": n, "stages": [{"from", "to", "median_ms", "mean_ms"}], "push_ms_median": ...}``."""
     import bisect
 
     publishes = [t for t, e in events if e == "sim.publish"]

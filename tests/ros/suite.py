@@ -68,13 +68,12 @@ class Probe:
         (bench_ros_loop's push latency: on ``multi`` the probe fell behind the sim's /clock and
         trajectories, and some pushes seemed to take seconds that the nodes had done in 25 ms)."""
         import rclpy
-        from rclpy.executors import MultiThreadedExecutor
 
         from seqrank_ros.node_utils import make_executor
 
         rclpy.init()
         self.node = rclpy.create_node(name)
-        self.executor = MultiThreadedExecutor(num_threads=2) if executor == "multi" else make_executor(executor)
+        self.executor = make_executor(executor, threads=2)
         self.executor.add_node(self.node)
         self._running = True
         self._thread = threading.Thread(target=self._spin, daemon=True)

@@ -1,6 +1,7 @@
 """The sim node's bursts as fast as possible (``fast_burst``): which slices of physics are a
-burst, and the parameter's bounds; and the publishes soon after a push's end (``fast_followup``). The pushes themselves run through bursts in every test of the
-suite that runs the sim at ``real_time_factor`` 0 (tests/ros/test_loop.py, test_arms.py, ...)."""
+burst, and the parameter's bounds; and the publishes soon after a push's end (``fast_followup``).
+The pushes themselves run through bursts and follow-ups in every test of the suite that runs the
+sim at ``real_time_factor`` 0 (tests/ros/test_loop.py, test_arms.py, ...)."""
 
 from __future__ import annotations
 
