@@ -88,6 +88,33 @@ def _count(tmp, text: str, node: str = "sim") -> int:
 
 
 STOPPED = "empty trajectory: stopping the arm"  # the sim's log line when it takes a stop
+PAUSED = "pause: holding"  # ... and when it takes a pause
+
+
+class Timeline:
+    """Wall times of a real-time test's steps, with the joints and the sim time then, and the sim
+    log's own time of the lines it waits for: when a command lands late, the assertion says
+    which hop took the time (the probe seeing the motion, the call, or the sim taking it)."""
+
+    def __init__(self, state, tmp) -> None:
+        self.state, self.tmp, self.t0, self.rows = state, tmp, time.time(), []
+
+    def mark(self, what: str) -> None:
+        q = self.state["q"]
+        self.rows.append(f"{time.time() - self.t0:7.3f} s  {what}: joint 0 at {q[0]:+.4f} rad, "
+                         f"state stamped {self.state['stamp']:.3f} s")
+
+    def __str__(self) -> str:
+        lines = [f"{self.t0:.3f} + ..."] + self.rows
+        for line in (self.tmp / "logs" / "sim.log").read_text(errors="replace").splitlines():
+            if STOPPED in line or PAUSED in line or "resume" in line:
+                try:
+                    at = float(line.split("]")[1].strip(" ["))  # [LEVEL] [wall time] [sim]: ...
+                except (IndexError, ValueError):
+                    continue
+                if at >= self.t0:
+                    lines.append(f"{at - self.t0:7.3f} s  sim log: {line.split(': ', 1)[-1]}")
+        return "\n".join(lines)
 
 
 def _trajectory(q_target, t, names=NAMES, velocities=None):
@@ -176,16 +203,24 @@ def test_empty_trajectory_stops_the_arm(suite) -> None:
     q0 = _at_rest(probe, state)
     target = q0.copy()
     target[0] -= 0.4
-    pub.publish(_trajectory(target, 4.0))
+    timeline = Timeline(state, tmp)
+    # 10 s: the stop lands mid-way even when a loaded machine delays it by seconds; the test does
+    # not wait for the end, so the length costs nothing (it did fail once with 4 s).
+    pub.publish(_trajectory(target, 10.0))
+    timeline.mark("trajectory published")
     _moving(probe, state, q0, "the arm to start along the trajectory")
+    timeline.mark("the probe sees the arm moving")
     stops = _count(tmp, STOPPED)
     pub.publish(JointTrajectory(joint_names=list(NAMES)))
+    timeline.mark("empty trajectory published")
     probe.wait_for(lambda: _count(tmp, STOPPED) > stops, 30, "the sim to take the empty trajectory")
+    timeline.mark("the sim's log says it stopped")
     _wait_sim(probe, state, 0.5)  # the arm settles on the setpoint it held at the stop
     q_stop = state["q"].copy()
+    timeline.mark("0.5 s of sim time later")
     _wait_sim(probe, state, 1.5)
-    assert np.max(np.abs(state["q"] - q_stop)) < 5e-3, "the arm kept moving after an empty trajectory"
-    assert abs(state["q"][0] - target[0]) > 0.05, "the arm reached the goal despite the stop"
+    assert np.max(np.abs(state["q"] - q_stop)) < 5e-3, f"the arm kept moving after an empty trajectory\n{timeline}"
+    assert abs(state["q"][0] - target[0]) > 0.05, f"the arm reached the goal despite the stop\n{timeline}"
     probe.node.destroy_publisher(pub)
 
 
@@ -311,17 +346,25 @@ def test_dashboard_pause_resume_and_stop(suite) -> None:
     q0 = _at_rest(probe, state)
     target = q0.copy()
     target[0] += 0.3
-    pub.publish(_trajectory(target, 4.0))  # slow: the pause surely lands mid-way, however late
+    timeline = Timeline(state, tmp)
+    # Slow (8 s), so that the pause lands mid-way even when a loaded machine delays it by
+    # seconds (it did once with 4 s; the timeline in the message says where the time went).
+    pub.publish(_trajectory(target, 8.0))
+    timeline.mark("trajectory published")
     _moving(probe, state, q0, "the arm to start along the trajectory")
+    timeline.mark("the probe sees the arm moving")
     assert probe.call(Trigger, "/dashboard_client/pause", Trigger.Request()).success
+    timeline.mark("the pause call returned")
     # Scaling 0 comes with the states published after the pause; then the arm holds.
     probe.wait_for(lambda: scaling and scaling[-1] == 0.0, 30, "speed scaling 0 while paused")
+    timeline.mark("the probe sees speed scaling 0")
     _wait_sim(probe, state, 0.5)
     q_paused = state["q"].copy()
+    timeline.mark("0.5 s of sim time later")
     _wait_sim(probe, state, 1.0)
-    assert np.max(np.abs(state["q"] - q_paused)) < 5e-3, "the arm moved while paused"
+    assert np.max(np.abs(state["q"] - q_paused)) < 5e-3, f"the arm moved while paused\n{timeline}"
     assert scaling[-1] == 0.0
-    assert abs(q_paused[0] - target[0]) > 0.05
+    assert abs(q_paused[0] - target[0]) > 0.05, f"the pause landed at the trajectory's end\n{timeline}"
     assert probe.call(Trigger, "/dashboard_client/play", Trigger.Request()).success
     probe.wait_for(lambda: abs(state["q"][0] - target[0]) < 0.01, 30, "the resumed trajectory to finish")
     probe.wait_for(lambda: scaling[-1] == 100.0, 30, "speed scaling 100 after play")

@@ -350,6 +350,7 @@ class SimNode(Node):
             if self._paused_remainder is None and self._program_running:
                 now = self.arm.time
                 f = self.arm.follower
+                left = max(0.0, f.end_time - now)
                 remaining = np.arange(now, f.end_time, 0.008)
                 if remaining.size > 1:
                     q, qd = f.sample(remaining)
@@ -357,6 +358,7 @@ class SimNode(Node):
                 else:
                     self._paused_remainder = (np.empty(0), np.empty((0, 6)), None)
                 self.arm.stop()
+                self.get_logger().info(f"pause: holding, {left:.3f} s of the trajectory left to resume")
             res.success, res.message = True, "Pausing program"
         return res
 
@@ -369,6 +371,7 @@ class SimNode(Node):
                 if t.size:
                     try:  # resume the rest of the interrupted trajectory from where the arm holds
                         self.arm.set_trajectory(t, q, qd)
+                        self.get_logger().info(f"play: resuming the paused trajectory ({t[-1]:.3f} s)")
                     except ValueError as exc:
                         self.get_logger().error(f"could not resume the paused trajectory: {exc}")
             self._publish_running()
