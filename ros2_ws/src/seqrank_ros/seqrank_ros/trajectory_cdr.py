@@ -1,4 +1,5 @@
-"""A JointTrajectory read straight from its CDR bytes with numpy: the sim's trajectory topic.
+"""A JointTrajectory read straight from its CDR bytes with numpy (the sim), and written straight
+to them (the motion node): the trajectory topic's two ends.
 
 rclpy's ``deserialize_message`` builds one Python object per point (1.55 ms for a push's 350
 points, docs/benchmarks.md), and the sim then copies them into arrays. The sim's subscription is
@@ -156,3 +157,114 @@ def _decode(raw: bytes, max_points: int) -> Decoded | None:
         if counts[1]:
             qd[i] = np.frombuffer(raw, "<f8", counts[1], values_at[1])
     return Decoded((sec, nsec), names, t, q, qd)
+
+
+def _string(o: int, text: str) -> tuple[int, bytes]:
+    """A CDR string at offset ``o``: (its aligned offset, its bytes: length with NUL, text, NUL)."""
+    data = text.encode("utf-8") + b"\x00"
+    o = _align(o, 4)
+    return o, _U32.pack(len(data)) + data
+
+
+def encode(stamp: tuple[int, int], joint_names: list[str], t: np.ndarray, q: np.ndarray,
+           qd: np.ndarray | None = None, frame_id: str = "") -> bytes:
+    """The little-endian CDR bytes of the JointTrajectory with this header stamp (sec, nanosec),
+    joint names and points (times from start ``t`` in s, positions ``q`` (N, J), velocities
+    ``qd`` (N, J) or None; no accelerations or efforts), in a few numpy writes instead of a
+    Python object per point. rclpy (Fast CDR, what every subscriber's rmw reads with) reads
+    them back as that very message (tests/ros/test_trajectory_cdr.py); they are rclpy's
+    ``serialize_message`` bytes but for padding, which Fast CDR leaves uninitialised and this
+    zeroes, and that buffer's unused tail. ``Publisher.publish`` sends bytes as they are.
+
+    Each point's time is rounded to the nanosecond once, as ``conversions`` rounds a Duration."""
+    t = np.asarray(t, dtype=np.float64)
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    if q.ndim != 2 or len(q) != len(t):
+        raise ValueError(f"q must be ({len(t)}, joints), got shape {q.shape}")
+    joints = q.shape[1]
+    qd = None if qd is None else np.ascontiguousarray(qd, dtype=np.float64).reshape(len(t), joints)
+    out = [_CDR_LE + b"\x00\x00", _TIME.pack(int(stamp[0]), int(stamp[1]))]
+    o = 12
+    o2, chunk = _string(o, frame_id)
+    out.append(b"\x00" * (o2 - o) + chunk)
+    o = o2 + len(chunk)
+    o2 = _align(o, 4)
+    out.append(b"\x00" * (o2 - o) + _U32.pack(len(joint_names)))
+    o = o2 + 4
+    for name in joint_names:
+        o2, chunk = _string(o, name)
+        out.append(b"\x00" * (o2 - o) + chunk)
+        o = o2 + len(chunk)
+    o2 = _align(o, 4)
+    out.append(b"\x00" * (o2 - o) + _U32.pack(len(t)))
+    o = o2 + 4
+    if len(t):
+        counts = [joints, joints if qd is not None else 0, 0, 0]
+        ns = np.round(t * 1e9).astype(np.int64)
+        # As the decoder reads them: a point that is 0 mod 8 bytes long leaves the next one at
+        # its own alignment, so from the first such point on, one layout repeats; before it,
+        # at most one point of another; if neither is, two points alternate (their sum is).
+        first, end0 = _layout(o, counts)
+        head, period = [], [(first, o, end0)]
+        if (end0 - o) % 8 and len(t) > 1:
+            second, end1 = _layout(end0, counts)
+            if (end1 - end0) % 8 == 0:
+                head, period = [(first, o, end0)], [(second, end0, end1)]
+            else:
+                period = [(first, o, end0), (second, end0, end1)]
+        i = 0
+        for layout, start, stop in head:
+            out.append(_records(layout, start, stop - start, [slice(i, i + 1)], counts, q, qd, ns))
+            i += 1
+        base, step = period[0][1], len(period)
+        size = period[-1][2] - base
+        fields = [(f"{name}{k}", fmt, off - base) for k, (layout, _s, _e) in enumerate(period)
+                  for name, fmt, off in layout]
+        rows = [slice(i + k, None, step) for k in range(step)]
+        body = _records(fields, base, size, rows, counts, q, qd, ns, suffixed=True)
+        if step == 2 and (len(t) - i) % 2:  # the last record's second point is not in the message
+            body = body[: len(body) - size + (period[0][2] - period[0][1])]
+        out.append(body)
+    return b"".join(out)
+
+
+def _records(fields, base: int, size: int, rows: list[slice], counts: list[int], q: np.ndarray,
+             qd: np.ndarray | None, ns: np.ndarray, suffixed: bool = False) -> bytes:
+    """Points as structured records of ``size`` bytes with ``fields`` (offsets from the start of
+    a point at ``base``, or of a record of len(rows) points when ``suffixed``: field names end in
+    the point's index in the record); record k's point j is row ``rows[j]`` of the arrays."""
+    if not suffixed:
+        fields = [(f"{name}0", fmt, off - base) for name, fmt, off in fields]
+    dtype = np.dtype({"names": [f[0] for f in fields], "formats": [f[1] for f in fields],
+                      "offsets": [f[2] for f in fields], "itemsize": size})
+    n = len(ns[rows[0]])
+    rec = np.zeros(n, dtype=dtype)
+    for k, sl in enumerate(rows):
+        m = len(ns[sl])
+        rec[f"c0{k}"][:m] = counts[0]
+        rec[f"c1{k}"][:m] = counts[1]
+        if counts[0]:
+            rec[f"q{k}"][:m] = q[sl]
+        if counts[1]:
+            rec[f"v{k}"][:m] = qd[sl]
+        rec[f"s{k}"][:m] = ns[sl] // 1_000_000_000
+        rec[f"n{k}"][:m] = ns[sl] % 1_000_000_000
+    return rec.tobytes()
+
+
+def _layout(o: int, counts: list[int]) -> tuple[list[tuple[str, object, int]], int]:
+    """The fields of one point at offset ``o`` with these sequence counts (positions,
+    velocities, accelerations, effort), each at its offset, and where the point ends."""
+    fields: list[tuple[str, object, int]] = []
+    for j, c in enumerate(counts):
+        o = _align(o, 4)
+        fields.append((f"c{j}", "<u4", o))
+        o += 4
+        if c:
+            o = _align(o, 8)
+            fields.append(("qv"[j] if j < 2 else f"x{j}", ("<f8", (c,)), o))
+            o += 8 * c
+    o = _align(o, 4)
+    fields += [("s", "<i4", o), ("n", "<u4", o + 4)]
+    return [f for f in fields if f[0] not in ("c2", "c3")], o + 8
+

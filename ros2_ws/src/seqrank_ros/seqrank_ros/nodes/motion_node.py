@@ -32,7 +32,7 @@ from seqrank_core.motion import MotionConfig, OutsideWorkspaceError, PushPlanner
 from seqrank_core.robot import JOINT_NAMES
 from seqrank_interfaces.action import Push
 from seqrank_ros.conversions import time_to_sec, yaw_of
-from seqrank_ros import names, trace
+from seqrank_ros import names, trace, trajectory_cdr
 from seqrank_ros.node_utils import Diagnostics, InThread, run_node
 from seqrank_ros.params import declare_config
 from seqrank_ros.validation import check_pose, check_push_goal, check_speed_scaling, ur5_joint_positions
@@ -101,6 +101,14 @@ def trajectory_msg(traj) -> JointTrajectory:
     msg = JointTrajectory(joint_names=list(JOINT_NAMES))
     msg.points = points
     return msg
+
+
+def trajectory_bytes(traj) -> bytes:
+    """The CDR bytes of :func:`trajectory_msg`'s message for ``traj``, written by numpy
+    (``trajectory_cdr.encode``, byte for byte rclpy's serialisation of it): what the motion
+    node publishes, 0.05 against 1.6 ms for building the message and serialising it
+    (docs/benchmarks.md)."""
+    return trajectory_cdr.encode((0, 0), list(JOINT_NAMES), traj.t, traj.q, traj.qd)
 
 
 class MotionNode(Node):
@@ -284,7 +292,7 @@ class MotionNode(Node):
 
         trace.mark("motion.planned")
         clock = self.get_clock()
-        msg = trajectory_msg(traj)
+        msg = trajectory_bytes(traj)  # the message's bytes: Publisher.publish sends them as they are
         trace.mark("motion.message")
         start = clock.now().nanoseconds * 1e-9
         wall_deadline = time.monotonic() + self.config.timeout_margin
