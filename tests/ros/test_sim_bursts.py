@@ -58,3 +58,52 @@ def test_followup_publishes_come_sooner_then_back_off_to_the_cap() -> None:
     for bad in (-0.001, 0.2, float("nan")):
         with pytest.raises(ValueError, match="fast_followup must be in"):
             SimNodeConfig(fast_followup=bad)
+
+
+def test_as_fast_as_possible_an_idle_arm_waits_for_the_next_publish() -> None:
+    from seqrank_ros.nodes.sim_node import idle_wait
+
+    gap = 0.01  # the cap's (or a follow-up's) wall gap
+    assert idle_wait(True, True, 0.003, gap) == pytest.approx(0.007)  # until the next publish
+    assert idle_wait(True, True, 0.02, gap) == 0.0  # due already: step and publish now
+    assert idle_wait(False, True, 0.003, gap) == 0.0  # a trajectory or its hold: bursts go on
+    assert idle_wait(True, False, 0.003, gap) == 0.0  # at a real-time factor: the clock rules
+
+
+def test_an_idle_sim_steps_one_tick_a_clock_and_a_trajectory_ends_the_wait(ros_env, tmp_path) -> None:
+    """Real DDS, the sim alone as fast as possible with the arm at rest: consecutive /clock
+    messages are one fast_tick apart (no unseen ticks between them), and a trajectory sent to
+    the resting arm still runs at once, in bursts, to its end."""
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    from builtin_interfaces.msg import Duration
+
+    from tests.ros.suite import Probe, running_nodes
+
+    params = {"sim": {"ros__parameters": {"real_time_factor": 0.0, "max_publish_rate": 50.0}}}
+    with running_nodes(["sim"], tmp_path, params):
+        probe = Probe("idle_probe")
+        try:
+            clocks: list[float] = []
+            joints: dict = {}
+            probe.node.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec + 1e-9 * m.clock.nanosec), 100)
+
+            def on_js(m):
+                joints["q"] = dict(zip(m.name, m.position))
+            probe.node.create_subscription(JointState, "/joint_states", on_js, 10)
+            probe.wait_for(lambda: len(clocks) > 60 and "q" in joints, 60, "60 clock messages")
+            gaps = np.diff(np.array(clocks[-40:]))  # the arm at rest (the reset's hold long over)
+            assert np.median(gaps) == pytest.approx(0.04, abs=1e-6), gaps
+            pub = probe.node.create_publisher(JointTrajectory, "/scaled_joint_trajectory_controller/joint_trajectory", 10)
+            probe.wait_for(lambda: pub.get_subscription_count() > 0, 20, "the sim's JTC subscription")
+            q = dict(joints["q"])
+            target = q["shoulder_pan_joint"] + 0.2
+            msg = JointTrajectory(joint_names=list(q))
+            msg.points = [JointTrajectoryPoint(positions=[target if n == "shoulder_pan_joint" else v for n, v in q.items()],
+                                               time_from_start=Duration(sec=2))]
+            pub.publish(msg)
+            probe.wait_for(lambda: abs(joints["q"]["shoulder_pan_joint"] - target) < 0.01, 30,
+                           "the arm at rest to run the trajectory to its end")
+        finally:
+            probe.close()

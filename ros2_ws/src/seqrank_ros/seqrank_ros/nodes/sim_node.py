@@ -47,7 +47,9 @@ class SimNodeConfig:
     clock_rate: float = 250.0
     """Rate of /clock in Hz of sim time (physics runs in between)."""
     fast_tick: float = 0.04
-    """Sim seconds stepped between two /clock messages when real_time_factor is 0."""
+    """Sim seconds stepped between two /clock messages when real_time_factor is 0 and the arm is
+    at rest: the loop then waits for the next publish (or a command) instead of stepping ticks
+    nobody sees (``idle_wait``), so the sim time runs at fast_tick a publish while idle."""
     fast_burst: float = 0.5
     """When real_time_factor is 0, while a trajectory runs and for this long after its end (the
     settling a push waits for): sim seconds of physics one tick steps, in one call (``SimArm.step``
@@ -107,6 +109,17 @@ def slice_steps(follower, now: float, tick_steps: int, burst_steps: int, hold: f
     return tick_steps
 
 
+def idle_wait(idle: bool, fast: bool, since_publish: float, gap: float) -> float:
+    """Wall seconds the sim loop waits before its next tick, as fast as possible (``fast``), when
+    the arm is ``idle`` (no trajectory, its hold over): until the next publish is due, ``gap``
+    after the last one (``since_publish`` ago), so that each publish carries one tick of
+    physics, and a trajectory, stop, pause, play or reset ends the wait at once. 0 otherwise:
+    a burst goes on at once, and at a real-time factor the loop keeps to the clock."""
+    if not (idle and fast):
+        return 0.0
+    return max(0.0, gap - since_publish)
+
+
 def next_gap(gap: float, cap_gap: float) -> float:
     """The wall gap before the next publish after one at ``gap`` (fast_followup): doubled, up to
     the cap's ``cap_gap``."""
@@ -164,6 +177,9 @@ class SimNode(Node):
         self._program_running = True
         self._paused_remainder = None  # (t, q, qd) left of a trajectory interrupted by pause
         self._reset_pending = False  # a reset since the last publish (fast_followup)
+        # Set by every command (trajectory, dashboard, reset): it ends the idle wait of the
+        # physics loop as fast as possible (idle_wait).
+        self._wake = threading.Event()
         self._refused = 0
         self._executed = 0
         self._position_of = {name: i for i, name in enumerate(JOINT_NAMES)}
@@ -269,8 +285,17 @@ class SimNode(Node):
                     if now + 1e-9 >= next_pose:
                         self._publish_poses(now)
                         next_pose = now + pose_period
+                idle = self.arm.follower.done(self.arm.time - burst_hold)
             rtf = self.config.real_time_factor
-            if rtf > 0.0:
+            # As fast as possible with the arm at rest, nothing needs physics between two
+            # publishes: the loop waits for the next one (or a command) instead of spinning a
+            # core through ticks nobody sees (about 2.7 s of sim time between two pushes, and
+            # the core the motion and policy nodes then lacked).
+            wait = idle_wait(idle, rtf == 0.0, time.monotonic() - last_clock_wall, gap)
+            if wait > 0.0:
+                if self._wake.wait(wait):
+                    self._wake.clear()
+            elif rtf > 0.0:
                 ahead = (now - sim0) / rtf - (time.monotonic() - wall0)
                 if ahead > 0:
                     self._stop_event.wait(ahead)  # a sleep that close() cuts short
@@ -356,6 +381,7 @@ class SimNode(Node):
             if not points:
                 self.arm.stop()
                 self._paused_remainder = None
+                self._wake.set()
                 self.get_logger().info("empty trajectory: stopping the arm")
                 return
             try:
@@ -377,6 +403,7 @@ class SimNode(Node):
                 self._refuse(str(exc))
                 return
             self._executed += 1
+            self._wake.set()
             trace.mark("sim.trajectory")
 
     def _refuse(self, reason: str) -> None:
@@ -414,6 +441,7 @@ class SimNode(Node):
                     except ValueError as exc:
                         self.get_logger().error(f"could not resume the paused trajectory: {exc}")
             self._publish_running()
+            self._wake.set()
             res.success, res.message = True, "Starting program"
         return res
 
@@ -423,6 +451,7 @@ class SimNode(Node):
             self._paused_remainder = None
             self._program_running = False
             self._publish_running()
+            self._wake.set()
             res.success, res.message = True, "Stopped"
         return res
 
@@ -453,6 +482,7 @@ class SimNode(Node):
                 self._clock_offset = offset
                 self._paused_remainder = None
                 self._reset_pending = True  # the physics loop publishes the new scene at once
+                self._wake.set()
             except ValueError as exc:
                 res.success, res.message = False, str(exc)
                 return res
@@ -485,6 +515,7 @@ class SimNode(Node):
         2 s timeout could expire on a loaded machine and leave the thread publishing on a node
         being destroyed)."""
         self._stop_event.set()
+        self._wake.set()
         self._thread.join(timeout=10.0)
         if self._thread.is_alive():
             print("[sim] the physics thread did not stop within 10 s", file=sys.stderr)
