@@ -41,6 +41,29 @@ _hypothesis_settings.register_profile("explore", derandomize=False)
 _hypothesis_settings.load_profile(os.environ.get("SEQRANK_HYPOTHESIS", "reproducible"))
 
 
+def _clean_zombie_shared_memory() -> None:
+    """Fast DDS's ``fastdds shm clean``: remove the shared-memory ports and segments that
+    processes which died without closing them left in /dev/shm (nodes this suite SIGKILLs,
+    crashed runs). Live ones are locked by their owners and stay. Zombie ports slow the
+    delivery on this host: with 1,461 files left by earlier runs and experiments, 40 joint states
+    took a test 9.6 s instead of well under 1 s (2.4 s after the clean, the rest its own start),
+    and a probe saw an arm's state seconds late, so that a real-time stop test failed in a full
+    run. Run before the tests and after them; a missing tool changes nothing."""
+    import subprocess
+
+    exe = shutil.which("fastdds")
+    if exe is None:
+        return
+    try:
+        subprocess.run([exe, "shm", "clean"], capture_output=True, timeout=120, check=False)
+    except (OSError, subprocess.SubprocessError):
+        pass
+
+
+def pytest_sessionstart(session) -> None:
+    _clean_zombie_shared_memory()
+
+
 def _ros_available() -> str | None:
     try:
         import rclpy  # noqa: F401
@@ -157,11 +180,14 @@ def pytest_runtest_makereport(item, call):
 
 def pytest_sessionfinish(session, exitstatus):
     """Fail the run when a process the session started is still alive at its end (then kill it):
-    a hung node or player must not outlive the run that started it."""
+    a hung node or player must not outlive the run that started it. Then the shared memory the
+    run's killed nodes left goes (``_clean_zombie_shared_memory``)."""
     left = processes.wait_gone(processes.descendants(), LEFTOVER_GRACE)
     if not left:
+        _clean_zombie_shared_memory()
         return
     processes.kill_all(left)
+    _clean_zombie_shared_memory()
     text = (f"{len(left)} process(es) started by this test session were still running at its end "
             f"(killed now):\n{processes.describe(left)}")
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
