@@ -252,10 +252,10 @@ def test_reset_episode_refuses_bad_poses_and_places_good_ones(suite) -> None:
 
 
 def _push(probe, heading: int, distance: float = 0.05):
-    from rclpy.action import ActionClient
+    from seqrank_ros.node_utils import RaceFreeActionClient  # rclpy's can drop a goal response (rclpy#1123)
     from seqrank_interfaces.action import Push
 
-    client = ActionClient(probe.node, Push, "/motion/push")
+    client = RaceFreeActionClient(probe.node, Push, "/motion/push")
     assert client.wait_for_server(timeout_sec=30), "no /motion/push server"
     phases = []
     future = client.send_goal_async(Push.Goal(heading_bin=heading, distance=distance),
@@ -392,12 +392,12 @@ def test_dashboard_pause_resume_and_stop(suite) -> None:
 
 def test_cancelling_a_push_stops_the_arm(suite) -> None:
     probe, state, tmp, _ = suite
-    from rclpy.action import ActionClient
+    from seqrank_ros.node_utils import RaceFreeActionClient  # rclpy's can drop a goal response (rclpy#1123)
     from seqrank_interfaces.action import Push
     from seqrank_interfaces.srv import ResetEpisode
 
     probe.call(ResetEpisode, "/sim/reset_episode", ResetEpisode.Request(seed=5))
-    client = ActionClient(probe.node, Push, "/motion/push")
+    client = RaceFreeActionClient(probe.node, Push, "/motion/push")
     assert client.wait_for_server(timeout_sec=30)
     phases: list[str] = []
     q0 = _at_rest(probe, state)

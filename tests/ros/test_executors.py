@@ -75,7 +75,7 @@ def _check_kinds(monkeypatch, make_executor, SingleThreadedExecutor, MultiThread
 def test_an_action_awaiting_in_thread_leaves_the_executor_free(ros_env, executor) -> None:
     """The action's execute callback ends only after the same node's subscription took 20
     messages while it waited: with its executor blocked it would time out and abort."""
-    from rclpy.action import ActionClient
+    from seqrank_ros.node_utils import RaceFreeActionClient  # rclpy's can drop a goal response (rclpy#1123)
     from std_msgs.msg import Int32
 
     from seqrank_interfaces.action import Push
@@ -86,7 +86,7 @@ def test_an_action_awaiting_in_thread_leaves_the_executor_free(ros_env, executor
     probe = Probe("in_thread_probe")
     try:
         ticks = probe.node.create_publisher(Int32, "/test_in_thread/ticks", 100)
-        client = ActionClient(probe.node, Push, "/test_in_thread/wait")
+        client = RaceFreeActionClient(probe.node, Push, "/test_in_thread/wait")
         assert client.wait_for_server(timeout_sec=60), "the node's action server did not come up"
         probe.wait_for(lambda: ticks.get_subscription_count() >= 1, 60, "the node's subscription")
         goal = client.send_goal_async(Push.Goal(heading_bin=0))
@@ -111,7 +111,7 @@ def test_an_action_awaiting_in_thread_leaves_the_executor_free(ros_env, executor
 def test_a_push_with_every_node_back_on_rclpys_executor(ros_env, tmp_path, monkeypatch) -> None:
     """SEQRANK_EXECUTOR=single (the documented way back) still pushes: the motion node's awaited
     push on rclpy's SingleThreadedExecutor."""
-    from rclpy.action import ActionClient
+    from seqrank_ros.node_utils import RaceFreeActionClient  # rclpy's can drop a goal response (rclpy#1123)
 
     from seqrank_interfaces.action import Push
     from seqrank_interfaces.srv import ResetEpisode
@@ -122,7 +122,7 @@ def test_a_push_with_every_node_back_on_rclpys_executor(ros_env, tmp_path, monke
         probe = Probe("single_push_probe")
         try:
             probe.call(ResetEpisode, "/sim/reset_episode", ResetEpisode.Request(seed=3), timeout=60)
-            client = ActionClient(probe.node, Push, "/motion/push")
+            client = RaceFreeActionClient(probe.node, Push, "/motion/push")
             assert client.wait_for_server(timeout_sec=60), logs(tmp_path)
             for _ in range(3):  # the first goal's response can be lost while DDS still matches
                 goal = client.send_goal_async(Push.Goal(heading_bin=2, distance=0.05))

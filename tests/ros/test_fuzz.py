@@ -456,7 +456,7 @@ class _Driver:
 
 @pytest.fixture(scope="class")
 def motion_group(group_factory):
-    from rclpy.action import ActionClient
+    from seqrank_ros.node_utils import RaceFreeActionClient  # rclpy's can drop a goal response (rclpy#1123)
 
     from seqrank_interfaces.action import Push
 
@@ -468,7 +468,7 @@ def motion_group(group_factory):
         driver.publish_good()
         assert time.monotonic() < deadline, logs(g.tmp)
         time.sleep(0.2)
-    client = ActionClient(g.probe.node, Push, "/motion/push")
+    client = RaceFreeActionClient(g.probe.node, Push, "/motion/push")
     assert client.wait_for_server(timeout_sec=30)
     g.extra.update(driver=driver, client=client)
     return g

@@ -36,7 +36,7 @@ def _driven_motion_node(ros_env, tmp_path, name: str, sim_time: list[float], ste
     ``push()``, which sends one goal once the node is ready and returns (result future, trajectories)."""
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
-    from rclpy.action import ActionClient
+    from seqrank_ros.node_utils import RaceFreeActionClient  # rclpy's can drop a goal response (rclpy#1123)
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
@@ -79,7 +79,7 @@ def _driven_motion_node(ros_env, tmp_path, name: str, sim_time: list[float], ste
     log = open(log_path, "w")
     proc = processes.start([sys.executable, "-m", "seqrank_ros.nodes.motion_node", "--ros-args",
                             "-p", "use_sim_time:=true"], env=ros_env, stdout=log, stderr=subprocess.STDOUT)
-    client = ActionClient(node, Push, names.PUSH_ACTION)
+    client = RaceFreeActionClient(node, Push, names.PUSH_ACTION)
 
     def push():
         assert client.wait_for_server(timeout_sec=120), log_path.read_text()

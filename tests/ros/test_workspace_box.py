@@ -79,10 +79,10 @@ def _place_block(probe: Probe) -> None:
 
 
 def _push(probe: Probe, heading: int, distance: float = 0.05):
-    from rclpy.action import ActionClient
+    from seqrank_ros.node_utils import RaceFreeActionClient  # rclpy's can drop a goal response (rclpy#1123)
     from seqrank_interfaces.action import Push
 
-    client = ActionClient(probe.node, Push, "/motion/push")
+    client = RaceFreeActionClient(probe.node, Push, "/motion/push")
     try:
         assert client.wait_for_server(timeout_sec=30), "no /motion/push server"
         future = client.send_goal_async(Push.Goal(heading_bin=heading, distance=distance))

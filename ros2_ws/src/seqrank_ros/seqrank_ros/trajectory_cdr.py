@@ -159,11 +159,10 @@ def _decode(raw: bytes, max_points: int) -> Decoded | None:
     return Decoded((sec, nsec), names, t, q, qd)
 
 
-def _string(o: int, text: str) -> tuple[int, bytes]:
-    """A CDR string at offset ``o``: (its aligned offset, its bytes: length with NUL, text, NUL)."""
+def _string(text: str) -> bytes:
+    """A CDR string's bytes (4-aligned): its length with the NUL, the text, the NUL."""
     data = text.encode("utf-8") + b"\x00"
-    o = _align(o, 4)
-    return o, _U32.pack(len(data)) + data
+    return _U32.pack(len(data)) + data
 
 
 def encode(stamp: tuple[int, int], joint_names: list[str], t: np.ndarray, q: np.ndarray,
@@ -185,19 +184,18 @@ def encode(stamp: tuple[int, int], joint_names: list[str], t: np.ndarray, q: np.
     qd = None if qd is None else np.ascontiguousarray(qd, dtype=np.float64).reshape(len(t), joints)
     out = [_CDR_LE + b"\x00\x00", _TIME.pack(int(stamp[0]), int(stamp[1]))]
     o = 12
-    o2, chunk = _string(o, frame_id)
-    out.append(b"\x00" * (o2 - o) + chunk)
-    o = o2 + len(chunk)
-    o2 = _align(o, 4)
-    out.append(b"\x00" * (o2 - o) + _U32.pack(len(joint_names)))
-    o = o2 + 4
+
+    def put(data: bytes) -> None:  # 4-aligned (a count, or a string's length and bytes)
+        nonlocal o
+        o2 = _align(o, 4)
+        out.append(b"\x00" * (o2 - o) + data)
+        o = o2 + len(data)
+
+    put(_string(frame_id))
+    put(_U32.pack(len(joint_names)))
     for name in joint_names:
-        o2, chunk = _string(o, name)
-        out.append(b"\x00" * (o2 - o) + chunk)
-        o = o2 + len(chunk)
-    o2 = _align(o, 4)
-    out.append(b"\x00" * (o2 - o) + _U32.pack(len(t)))
-    o = o2 + 4
+        put(_string(name))
+    put(_U32.pack(len(t)))
     if len(t):
         counts = [joints, joints if qd is not None else 0, 0, 0]
         ns = np.round(t * 1e9).astype(np.int64)
