@@ -105,8 +105,8 @@ def trajectory_msg(traj) -> JointTrajectory:
 
 def trajectory_bytes(traj) -> bytes:
     """The CDR bytes of :func:`trajectory_msg`'s message for ``traj``, written by numpy
-    (``trajectory_cdr.encode``, byte for byte rclpy's serialisation of it): what the motion
-    node publishes, 0.05 against 1.6 ms for building the message and serialising it
+    (``trajectory_cdr.encode``; rclpy reads them back as that very message): what the motion
+    node publishes, 0.03 against 1.6 ms for building the message and serialising it
     (docs/benchmarks.md)."""
     return trajectory_cdr.encode((0, 0), list(JOINT_NAMES), traj.t, traj.q, traj.qd)
 
