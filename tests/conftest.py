@@ -183,11 +183,10 @@ def pytest_sessionfinish(session, exitstatus):
     a hung node or player must not outlive the run that started it. Then the shared memory the
     run's killed nodes left goes (``_clean_zombie_shared_memory``)."""
     left = processes.wait_gone(processes.descendants(), LEFTOVER_GRACE)
-    if not left:
-        _clean_zombie_shared_memory()
-        return
     processes.kill_all(left)
     _clean_zombie_shared_memory()
+    if not left:
+        return
     text = (f"{len(left)} process(es) started by this test session were still running at its end "
             f"(killed now):\n{processes.describe(left)}")
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")

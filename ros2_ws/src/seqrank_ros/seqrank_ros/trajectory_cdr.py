@@ -210,31 +210,28 @@ def encode(stamp: tuple[int, int], joint_names: list[str], t: np.ndarray, q: np.
                 head, period = [(first, o, end0)], [(second, end0, end1)]
             else:
                 period = [(first, o, end0), (second, end0, end1)]
-        i = 0
-        for layout, start, stop in head:
-            out.append(_records(layout, start, stop - start, [slice(i, i + 1)], counts, q, qd, ns))
-            i += 1
-        base, step = period[0][1], len(period)
-        size = period[-1][2] - base
-        fields = [(f"{name}{k}", fmt, off - base) for k, (layout, _s, _e) in enumerate(period)
-                  for name, fmt, off in layout]
-        rows = [slice(i + k, None, step) for k in range(step)]
-        body = _records(fields, base, size, rows, counts, q, qd, ns, suffixed=True)
+        i = len(head)
+        if head:
+            out.append(_records(head, [slice(0, 1)], counts, q, qd, ns))
+        step = len(period)
+        body = _records(period, [slice(i + k, None, step) for k in range(step)], counts, q, qd, ns)
+        size = period[-1][2] - period[0][1]
         if step == 2 and (len(t) - i) % 2:  # the last record's second point is not in the message
             body = body[: len(body) - size + (period[0][2] - period[0][1])]
         out.append(body)
     return b"".join(out)
 
 
-def _records(fields, base: int, size: int, rows: list[slice], counts: list[int], q: np.ndarray,
-             qd: np.ndarray | None, ns: np.ndarray, suffixed: bool = False) -> bytes:
-    """Points as structured records of ``size`` bytes with ``fields`` (offsets from the start of
-    a point at ``base``, or of a record of len(rows) points when ``suffixed``: field names end in
-    the point's index in the record); record k's point j is row ``rows[j]`` of the arrays."""
-    if not suffixed:
-        fields = [(f"{name}0", fmt, off - base) for name, fmt, off in fields]
+def _records(layouts, rows: list[slice], counts: list[int], q: np.ndarray, qd: np.ndarray | None,
+             ns: np.ndarray) -> bytes:
+    """Points as structured records, each the points of ``layouts`` ((fields, start, end) as
+    ``_layout`` gives them, one after the other) in turn: point j of every record is rows
+    ``rows[j]`` of the arrays (its field names end in j)."""
+    base = layouts[0][1]
+    fields = [(f"{name}{j}", fmt, off - base) for j, (layout, _start, _end) in enumerate(layouts)
+              for name, fmt, off in layout]
     dtype = np.dtype({"names": [f[0] for f in fields], "formats": [f[1] for f in fields],
-                      "offsets": [f[2] for f in fields], "itemsize": size})
+                      "offsets": [f[2] for f in fields], "itemsize": layouts[-1][2] - base})
     n = len(ns[rows[0]])
     rec = np.zeros(n, dtype=dtype)
     for k, sl in enumerate(rows):
@@ -252,17 +249,19 @@ def _records(fields, base: int, size: int, rows: list[slice], counts: list[int],
 
 def _layout(o: int, counts: list[int]) -> tuple[list[tuple[str, object, int]], int]:
     """The fields of one point at offset ``o`` with these sequence counts (positions,
-    velocities, accelerations, effort), each at its offset, and where the point ends."""
+    velocities, accelerations, effort), each at its offset, and where the point ends.
+    The accelerations' and efforts' counts (always 0 here) are left out: the records are zeroed."""
     fields: list[tuple[str, object, int]] = []
     for j, c in enumerate(counts):
         o = _align(o, 4)
-        fields.append((f"c{j}", "<u4", o))
+        if j < 2:
+            fields.append((f"c{j}", "<u4", o))
         o += 4
         if c:
             o = _align(o, 8)
-            fields.append(("qv"[j] if j < 2 else f"x{j}", ("<f8", (c,)), o))
+            fields.append(("qv"[j], ("<f8", (c,)), o))
             o += 8 * c
     o = _align(o, 4)
     fields += [("s", "<i4", o), ("n", "<u4", o + 4)]
-    return [f for f in fields if f[0] not in ("c2", "c3")], o + 8
+    return fields, o + 8
 
