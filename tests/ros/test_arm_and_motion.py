@@ -251,15 +251,24 @@ def test_reset_episode_refuses_bad_poses_and_places_good_ones(suite) -> None:
     assert again.block_pose.pose.position.x == pytest.approx(ok.block_pose.pose.position.x)
 
 
-def _push(probe, heading: int, distance: float = 0.05):
+def _push(probe, heading: int, distance: float = 0.05, state_stamp: float = 0.0, on_feedback=None):
+    from builtin_interfaces.msg import Time
     from seqrank_ros.node_utils import RaceFreeActionClient  # rclpy's can drop a goal response (rclpy#1123)
     from seqrank_interfaces.action import Push
 
     client = RaceFreeActionClient(probe.node, Push, "/motion/push")
     assert client.wait_for_server(timeout_sec=30), "no /motion/push server"
     phases = []
-    future = client.send_goal_async(Push.Goal(heading_bin=heading, distance=distance),
-                                    feedback_callback=lambda f: phases.append(f.feedback.phase))
+
+    def feedback(f):
+        phases.append(f.feedback.phase)
+        if on_feedback is not None:
+            on_feedback(f.feedback.phase)
+
+    sec = math.floor(state_stamp)
+    stamp = Time(sec=sec, nanosec=min(999_999_999, round((state_stamp - sec) * 1e9)))
+    future = client.send_goal_async(Push.Goal(heading_bin=heading, distance=distance, state_stamp=stamp),
+                                    feedback_callback=feedback)
     probe.wait_for(future.done, 30, "the goal response")
     handle = future.result()
     if not handle.accepted:
@@ -330,10 +339,37 @@ def test_finished_goals_leave_the_action_status_after_result_timeout(suite) -> N
 
 def test_bad_push_goals_are_rejected(suite) -> None:
     probe, _, _, launcher = suite
-    for heading, distance in ((9, 0.05), (1, math.nan), (1, 5.0)):
-        result, _ = _push(probe, heading, distance)
-        assert result is None, f"goal heading {heading} distance {distance} was accepted"
+    for heading, distance, stamp in ((9, 0.05, 0.0), (1, math.nan, 0.0), (1, 5.0, 0.0), (1, 0.05, -3.0)):
+        result, _ = _push(probe, heading, distance, state_stamp=stamp)
+        assert result is None, f"goal heading {heading} distance {distance} state_stamp {stamp} was accepted"
     assert launcher.alive()["motion"]
+
+
+def test_a_goal_is_planned_from_a_state_as_new_as_its_state_stamp(suite) -> None:
+    """A goal stamped with the state its client chose from is planned from joints and a block
+    pose at least that new: stamped 1.5 s of sim time ahead, the arm starts moving only once
+    the sim has got there (at real time, at least 1 s of wall time later, a bound a loaded
+    machine only lengthens; the sim catches up at most 0.5 s), and the push then succeeds.
+    Stamped with the state the probe holds, it starts at once (the rule the policy node uses)."""
+    probe, state, _, _ = suite
+    _at_rest(probe, state)
+    started: list[float] = []
+
+    def on_feedback(phase: str) -> None:
+        if phase != "planning" and not started:
+            started.append(time.monotonic())
+
+    ahead = state["block_stamp"] + 1.5
+    sent = time.monotonic()
+    result, _ = _push(probe, heading=0, state_stamp=ahead, on_feedback=on_feedback)
+    assert result is not None and result.success, result.message if result else "rejected"
+    assert started and started[0] - sent >= 1.0, f"the push started {started[0] - sent if started else None} s after the goal"
+    _at_rest(probe, state)
+    started.clear()
+    sent = time.monotonic()
+    result, _ = _push(probe, heading=4, state_stamp=state["block_stamp"], on_feedback=on_feedback)
+    assert result is not None and result.success, result.message if result else "rejected"
+    assert started, "no feedback past planning"
 
 
 def test_dashboard_pause_resume_and_stop(suite) -> None:

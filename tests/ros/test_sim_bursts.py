@@ -16,21 +16,25 @@ def test_a_slice_is_a_burst_while_a_trajectory_runs_and_for_the_hold_after_it() 
 
     follower = TrajectoryFollower(HOME_Q)
     follower.reset(HOME_Q, time=0.0)
-    tick, burst, hold = 10, 125, 0.5
-    # Just after a reset the arm holds one point at t=0: the hold after it is still a burst.
-    assert slice_steps(follower, 0.2, tick, burst, hold) == burst
-    assert slice_steps(follower, 0.6, tick, burst, hold) == tick  # at rest: plain ticks
+    tick, burst, hold, dt = 10, 125, 0.5, 0.004
+    # Just after a reset the arm holds one point at t=0: the hold after it is still a burst,
+    # one that ends with the hold (0.3 s left: 75 steps).
+    assert slice_steps(follower, 0.2, tick, burst, hold, dt) == 75
+    assert slice_steps(follower, 0.6, tick, burst, hold, dt) == tick  # at rest: plain ticks
     q1 = HOME_Q + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.02])
     follower.set_trajectory([0.0, 1.0], [HOME_Q, q1], None, start_time=5.0)  # runs 5.0 to 6.0
     # A trajectory stamped to start later is bursted up to (the motion node's start at once).
-    assert slice_steps(follower, 4.9, tick, burst, hold) == burst
-    assert slice_steps(follower, 5.0, tick, burst, hold) == burst
-    assert slice_steps(follower, 5.99, tick, burst, hold) == burst
-    assert slice_steps(follower, 6.3, tick, burst, hold) == burst  # settling
-    assert slice_steps(follower, 6.5, tick, burst, hold) == tick
+    assert slice_steps(follower, 4.9, tick, burst, hold, dt) == burst
+    assert slice_steps(follower, 5.0, tick, burst, hold, dt) == burst
+    assert slice_steps(follower, 5.99, tick, burst, hold, dt) == burst
+    # Settling: the last burst stops where the hold ends (6.5), and is at least a tick.
+    assert slice_steps(follower, 6.3, tick, burst, hold, dt) == 50
+    assert slice_steps(follower, 6.3 + 50 * dt, tick, burst, hold, dt) == tick  # the hold is over
+    assert slice_steps(follower, 6.49, tick, burst, hold, dt) == tick  # 3 steps left: a tick
+    assert slice_steps(follower, 6.5, tick, burst, hold, dt) == tick
     # Bursts off (fast_burst 0, or a real-time factor > 0: burst_steps is the tick).
-    assert slice_steps(follower, 5.5, tick, tick, 0.0) == tick
-    assert slice_steps(follower, 5.5, tick, tick, hold) == tick
+    assert slice_steps(follower, 5.5, tick, tick, 0.0, dt) == tick
+    assert slice_steps(follower, 5.5, tick, tick, hold, dt) == tick
 
 
 def test_fast_burst_is_bounded() -> None:

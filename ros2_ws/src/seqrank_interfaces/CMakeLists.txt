@@ -3,6 +3,7 @@ project(seqrank_interfaces)
 
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
+find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 
@@ -18,7 +19,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/GetStatus.srv"
   "srv/ResetEpisode.srv"
   "action/Push.action"
-  DEPENDENCIES std_msgs geometry_msgs
+  DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -152,11 +152,14 @@ def check_speed_scaling(value: float) -> float:
 
 
 def check_push_goal(goal, max_distance: float) -> None:
-    """A Push goal: heading bin 0..7 and a finite distance up to ``max_distance`` (<= 0: default)."""
+    """A Push goal: heading bin 0..7, a finite distance up to ``max_distance`` (<= 0: default)
+    and a state stamp that is not negative (0: none)."""
     if not 0 <= goal.heading_bin <= 7:
         raise ValueError(f"heading_bin {goal.heading_bin} is outside 0..7")
     if not (math.isfinite(goal.distance) and goal.distance <= max_distance):
         raise ValueError(f"distance {goal.distance} m is not finite or exceeds {max_distance} m")
+    if goal.state_stamp.sec < 0:
+        raise ValueError(f"state_stamp {goal.state_stamp.sec} s is negative")
 
 
 def check_answer_source(source: str) -> None:

@@ -59,7 +59,8 @@ class MotionNodeConfig:
     arriving; the next push was then planned from joints the arm had already left. At real time
     (a real arm) the node-clock deadline is the later one, so nothing changes there."""
     state_timeout: float = 5.0
-    """How long to wait for /joint_states and for a /block_pose stamped after the goal came, and
+    """How long to wait for /joint_states and for a /block_pose stamped after the goal came (or
+    at or after its ``state_stamp``), and
     at the end for one stamped after the arm arrived (s, wall clock)."""
     result_timeout: float = 30.0
     """How long (s) the action server keeps a finished goal for its client to fetch the result.
@@ -216,7 +217,13 @@ class MotionNode(Node):
         than real time), so a joint state stamped after this node's "now" could still be one from
         before an episode's reset. Planned from it, the push was refused by the controller (0.8 %
         of the pushes under `seqrank up` with the sim publishing 50 states a wall second), and each
-        refusal then waited out the push's timeout."""
+        refusal then waited out the push's timeout.
+
+        A goal with a ``state_stamp`` (the stamp of the observation its client chose from) asks
+        for joints and a pose at least that new instead, with no count: the sim stamps every
+        state after a reset later than every state before it, so they are not from before a
+        reset the client saw, and the arm's newest state usually qualifies at once (the wait
+        for the next joint state was 3.3 ms of an 18.5 ms push through the node suite)."""
         deadline = time.monotonic() + self.config.state_timeout
         with self._fresh:
             while True:
@@ -252,9 +259,16 @@ class MotionNode(Node):
         result = Push.Result()
         feedback = Push.Feedback(phase="planning", progress=0.0)
         handle.publish_feedback(feedback)
-        asked_at = self.get_clock().now().nanoseconds * 1e-9
-        with self._lock:
-            joints_seen = self._q_count
+        observed_at = time_to_sec(goal.state_stamp)
+        if observed_at > 0.0:
+            # The client says which state it chose from: one at least that new will do, and the
+            # arm's newest usually is (the one that ended the last push), so nothing is waited for.
+            asked_at, joints_seen, since = observed_at, None, f"at or after the goal's state_stamp {observed_at:.3f} s"
+        else:
+            asked_at = self.get_clock().now().nanoseconds * 1e-9
+            with self._lock:
+                joints_seen = self._q_count
+            since = "after the goal"
         state = self._state(asked_at, joints_seen)
         if state is None:
             handle.abort()
@@ -264,10 +278,10 @@ class MotionNode(Node):
             if not (have_block and have_q):
                 result.message = "no /joint_states or /block_pose received; is the arm driver running?"
             elif not block_fresh:
-                result.message = (f"no /block_pose stamped after the goal within {self.config.state_timeout:.0f} s "
+                result.message = (f"no /block_pose stamped {since} within {self.config.state_timeout:.0f} s "
                                   "(is perception running, and stamping its poses?)")
             else:
-                result.message = (f"no /joint_states stamped after the goal within {self.config.state_timeout:.0f} s "
+                result.message = (f"no /joint_states stamped {since} within {self.config.state_timeout:.0f} s "
                                   "(is the driver publishing, with stamps on the node's clock?)")
             return result
         q0, block = state

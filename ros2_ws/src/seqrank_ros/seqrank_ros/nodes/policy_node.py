@@ -387,7 +387,9 @@ class PolicyNode(Node):
                 action = self.learner.act(obs)
             with arm.lock:
                 q_before = arm.q.copy()
-            goal = Push.Goal(heading_bin=action, distance=self.config.push_distance)
+            # The state the action was chosen from: the motion node plans from one at least as new.
+            goal = Push.Goal(heading_bin=action, distance=self.config.push_distance,
+                             state_stamp=poses["block"].header.stamp)
             trace.mark("policy.goal")
             handle = self._wait(arm.push.send_goal_async(goal), 10.0)
             trace.mark("policy.accepted")
