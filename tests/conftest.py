@@ -42,22 +42,17 @@ _hypothesis_settings.load_profile(os.environ.get("SEQRANK_HYPOTHESIS", "reproduc
 
 
 def _clean_zombie_shared_memory() -> None:
-    """Fast DDS's ``fastdds shm clean``: remove the shared-memory ports and segments that
-    processes which died without closing them left in /dev/shm (nodes this suite SIGKILLs,
-    crashed runs). Live ones are locked by their owners and stay. Zombie ports slow the
-    delivery on this host: with 1,461 files left by earlier runs and experiments, 40 joint states
-    took a test 9.6 s instead of well under 1 s (2.4 s after the clean, the rest its own start),
-    and a probe saw an arm's state seconds late, so that a real-time stop test failed in a full
-    run. Run before the tests and after them; a missing tool changes nothing."""
-    import subprocess
-
-    exe = shutil.which("fastdds")
-    if exe is None:
-        return
+    """Fast DDS's zombie shared memory (``seqrank_ros.shared_memory.clean_zombies``): the ports
+    and segments that dead processes left in /dev/shm (nodes this suite SIGKILLs, crashed runs)
+    slow the delivery on this host: with 1,461 files left by earlier runs and experiments, 40
+    joint states took a test 9.6 s instead of well under 1 s, and a probe saw an arm's state
+    seconds late, so that a real-time stop test failed in a full run. Run before the tests and
+    after them; without the ROS workspace or the tool it changes nothing."""
     try:
-        subprocess.run([exe, "shm", "clean"], capture_output=True, timeout=120, check=False)
-    except (OSError, subprocess.SubprocessError):
-        pass
+        from seqrank_ros.shared_memory import clean_zombies
+    except ImportError:
+        return
+    clean_zombies(timeout=120)
 
 
 def pytest_sessionstart(session) -> None:

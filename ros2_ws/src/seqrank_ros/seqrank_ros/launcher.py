@@ -17,7 +17,9 @@ process. The launcher
   other nodes run once, off sim time (K sims keep K clocks);
 - shuts down cleanly on Ctrl-C or SIGTERM: SIGINT to every node, SIGKILL after a grace period;
   children also get SIGKILL from the kernel if the launcher itself is killed (PR_SET_PDEATHSIG),
-  so no node is ever orphaned.
+  so no node is ever orphaned;
+- removes the Fast DDS shared memory that dead processes left in /dev/shm (before the nodes
+  start, after one dies, after they stop: ``seqrank_ros.shared_memory``).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ import yaml
 
 from seqrank_core.paths import DATA_DIR_ENV  # noqa: E402 (the data folder has one owner)
 from seqrank_ros.names import arm_namespace
+from seqrank_ros.shared_memory import clean_zombies
 from seqrank_ros.network import Network
 from seqrank_ros.registry import DEFAULT_NODES, NODES, STOP_GRACE_S, UP_NODES  # noqa: E402
 
@@ -199,8 +202,16 @@ class Launcher:
         child.starts += 1
 
     def start(self) -> None:
+        self._clean_shared_memory("an earlier run")
         for child in self.children:
             self._start(child)
+
+    def _clean_shared_memory(self, whose: str) -> None:
+        """``fastdds shm clean``: the shared memory that dead processes left (see
+        ``seqrank_ros.shared_memory``); live nodes hold theirs and keep it."""
+        cleaned = clean_zombies()
+        if cleaned:
+            self.echo(f"[up] removed the Fast DDS shared memory {whose} left: {cleaned}")
 
     def poll(self) -> None:
         """Respawn dead nodes (with backoff); set ``failed`` when one keeps dying."""
@@ -225,6 +236,7 @@ class Launcher:
             backoff = min(30.0, 0.5 * 2 ** (len(child.deaths) - 1))
             child.restart_at = now + backoff
             self.echo(f"[up] {child.name} exited with code {rc}; respawning in {backoff:.1f} s")
+            self._clean_shared_memory(f"the dead {child.name} node")
 
     def alive(self) -> dict[str, bool]:
         return {c.name: c.proc is not None and c.proc.poll() is None for c in self.children}
@@ -258,3 +270,4 @@ class Launcher:
         for c in self.children:
             if c.log is not None and not c.log.closed:
                 c.log.close()
+        self._clean_shared_memory("the nodes")

@@ -1,0 +1,81 @@
+"""Fast DDS's shared memory of dead processes is removed, and live processes keep theirs
+(``seqrank_ros.shared_memory.clean_zombies``, which the launcher and the test session run)."""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+SHM = Path("/dev/shm")
+
+#: A process with a DDS participant and a publisher (whose ports and segments go to /dev/shm):
+#: it prints READY and then waits to be killed.
+PARTICIPANT = """
+import sys, time, rclpy
+from std_msgs.msg import String
+rclpy.init()
+node = rclpy.create_node(sys.argv[1])
+pub = node.create_publisher(String, "/shm_test", 10)
+pub.publish(String(data="x"))
+print("READY", flush=True)
+time.sleep(600)
+"""
+
+
+def _start(ros_env: dict[str, str], name: str) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", PARTICIPANT, name], stdout=subprocess.PIPE, text=True,
+                            env=ros_env, stderr=subprocess.DEVNULL)
+    ready, _, _ = select.select([proc.stdout], [], [], 60.0)
+    line = proc.stdout.readline().strip() if ready else "(nothing within 60 s)"
+    if line != "READY":
+        proc.kill()
+        raise AssertionError(f"participant did not start: {line!r}")
+    return proc
+
+
+def _files() -> set[str]:
+    return {p.name for p in SHM.iterdir() if p.name.startswith(("fastrtps_", "fast_datasharing", "sem.fastrtps_"))}
+
+
+@pytest.mark.skipif(not SHM.is_dir(), reason="no /dev/shm")
+def test_a_killed_participants_shared_memory_is_removed_and_a_live_ones_kept(ros_env) -> None:
+    from seqrank_ros.shared_memory import clean_zombies
+
+    before = _files()
+    live = _start(ros_env, "shm_live")
+    try:
+        with_live = _files()
+        live_files = with_live - before
+        killed = _start(ros_env, "shm_killed")
+        killed_files = _files() - with_live
+        os.kill(killed.pid, signal.SIGKILL)
+        killed.wait(timeout=30)
+        assert live_files and killed_files, "the participants made no shared memory: is SHM transport on?"
+        assert killed_files <= _files(), "the killed process's files went by themselves"
+        cleaned = clean_zombies()
+        assert cleaned, f"clean_zombies reported nothing ({cleaned!r})"
+        left = _files()
+        assert not (killed_files & left), f"zombie files stayed: {sorted(killed_files & left)}"
+        assert live_files <= left, f"a live process's files were removed: {sorted(live_files - left)}"
+        # The live participant still works: a second clean leaves it be, and it still exits cleanly.
+        clean_zombies()
+        assert live_files <= _files()
+        assert live.poll() is None
+    finally:
+        live.kill()
+        live.wait(timeout=30)
+        clean_zombies()
+
+
+def test_without_the_tool_nothing_happens(monkeypatch) -> None:
+    from seqrank_ros import shared_memory
+
+    monkeypatch.setattr(shared_memory, "_fastdds", lambda: None)
+    assert shared_memory.clean_zombies() is None
