@@ -13,6 +13,17 @@ from typing import Iterator
 import yaml
 
 
+def current_state_qos():
+    """The QoS of a test's view of the arm's current state (joints, poses, speed scaling): best
+    effort, the last few. A reliable reader of the sim's streams, whose writers keep seconds of
+    history for the recorder, is sent every state it has not acknowledged, and a test slowed
+    down by a busy machine then works through a backlog: once a probe saw the arm start to move
+    9 s after the trajectory went out, from a state 4 s old (a full run's timeline)."""
+    from rclpy.qos import qos_profile_sensor_data
+
+    return qos_profile_sensor_data
+
+
 @contextmanager
 def running_nodes(nodes: list[str], tmp_path: Path, params: dict | None = None,
                   profile: str = "nominal", method: str = "root", data_dir: Path | None = None,

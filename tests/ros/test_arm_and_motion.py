@@ -13,7 +13,7 @@ from collections import deque
 import numpy as np
 import pytest
 
-from tests.ros.suite import Probe, logs, running_nodes
+from tests.ros.suite import Probe, current_state_qos, logs, running_nodes
 
 JTC = "/scaled_joint_trajectory_controller/joint_trajectory"
 NAMES = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
@@ -46,16 +46,9 @@ def suite(ros_env, tmp_path_factory):
             state["block"] = np.array([msg.pose.position.x, msg.pose.position.y])
             state["block_stamp"] = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
-        # Best effort, the last few: the probe's view of the arm is the current one. A reliable
-        # reader of the sim's streams (whose writers keep seconds of history for the recorder)
-        # is sent every state it has not acknowledged, and a probe slowed down by a busy machine
-        # then worked through a backlog: once it saw the arm start to move 9 s after the
-        # trajectory went out, from a state 4 s old, with the sim nearly at the end of its 10 s
-        # trajectory (a full run's timeline).
-        from rclpy.qos import qos_profile_sensor_data
-
-        probe.node.create_subscription(JointState, "/joint_states", on_js, qos_profile_sensor_data)
-        probe.node.create_subscription(PoseStamped, "/block_pose", on_block, qos_profile_sensor_data)
+        # Best effort, the last few: the probe's view of the arm is the current one.
+        probe.node.create_subscription(JointState, "/joint_states", on_js, current_state_qos())
+        probe.node.create_subscription(PoseStamped, "/block_pose", on_block, current_state_qos())
         try:
             probe.wait_for(lambda: state["q"] is not None and state["block"] is not None, 60,
                            "the sim's /joint_states and /block_pose")
@@ -374,7 +367,6 @@ def test_a_goal_is_planned_from_a_state_as_new_as_its_state_stamp(suite) -> None
 
 def test_dashboard_pause_resume_and_stop(suite) -> None:
     probe, state, tmp, _ = suite
-    from rclpy.qos import qos_profile_sensor_data
     from std_msgs.msg import Bool, Float64
     from std_srvs.srv import Trigger
     from trajectory_msgs.msg import JointTrajectory
@@ -382,7 +374,7 @@ def test_dashboard_pause_resume_and_stop(suite) -> None:
 
     scaling, running = [], []
     probe.node.create_subscription(Float64, "/speed_scaling_state_broadcaster/speed_scaling",
-                                   lambda m: scaling.append(m.data), qos_profile_sensor_data)  # as the joints
+                                   lambda m: scaling.append(m.data), current_state_qos())  # as the joints
     probe.node.create_subscription(Bool, "/io_and_status_controller/robot_program_running",
                                    lambda m: running.append(m.data), LATCHED)
     probe.wait_for(lambda: running and running[-1] is True, 30, "latched robot_program_running")

@@ -17,7 +17,7 @@ import threading
 import numpy as np
 import pytest
 
-from tests.ros.suite import Probe, logs, running_nodes
+from tests.ros.suite import Probe, current_state_qos, logs, running_nodes
 
 JTC = "/scaled_joint_trajectory_controller/joint_trajectory"
 NAMES = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
@@ -103,7 +103,7 @@ class _Arm:
                     with self._lock:
                         self.diag = {kv.key: kv.value for kv in status.values}
 
-        probe.node.create_subscription(JointState, "/joint_states", on_js, 10)
+        probe.node.create_subscription(JointState, "/joint_states", on_js, current_state_qos())  # the current one
         probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
 
     def joints(self) -> np.ndarray:

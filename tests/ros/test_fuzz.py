@@ -33,7 +33,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.ros import fuzz_strategies as fs
-from tests.ros.suite import Probe, console_port, logs, running_nodes
+from tests.ros.suite import Probe, console_port, current_state_qos, logs, running_nodes
 
 JTC = "/scaled_joint_trajectory_controller/joint_trajectory"
 HOME_Q = (-0.01930358, -1.41582797, 2.06384911, -2.21881747, -1.57079633, 0.0)
@@ -206,13 +206,14 @@ class _Arm:
             self.target = np.array([msg.pose.position.x, msg.pose.position.y])
             self.counts["target"] += 1
 
-        node.create_subscription(JointState, "/joint_states", on_js, 10)
-        node.create_subscription(PoseStamped, "/sim/block_pose_true", on_block, 10)
-        node.create_subscription(PoseStamped, "/target_pose", on_target, 10)
+        # The current state, best effort (tests.ros.suite.current_state_qos: no backlog).
+        node.create_subscription(JointState, "/joint_states", on_js, current_state_qos())
+        node.create_subscription(PoseStamped, "/sim/block_pose_true", on_block, current_state_qos())
+        node.create_subscription(PoseStamped, "/target_pose", on_target, current_state_qos())
         node.create_subscription(Bool, "/io_and_status_controller/robot_program_running",
                                  lambda m: setattr(self, "running", m.data), LATCHED)
         node.create_subscription(Float64, "/speed_scaling_state_broadcaster/speed_scaling",
-                                 lambda m: setattr(self, "scaling", m.data), 10)
+                                 lambda m: setattr(self, "scaling", m.data), current_state_qos())
 
     def ready(self) -> bool:
         return all(v is not None for v in (self.q, self.block, self.target, self.running, self.scaling))

@@ -14,7 +14,7 @@ import threading
 import numpy as np
 import pytest
 
-from tests.ros.suite import Probe, logs, running_nodes
+from tests.ros.suite import Probe, current_state_qos, logs, running_nodes
 
 JTC = "/scaled_joint_trajectory_controller/joint_trajectory"
 NAMES = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
@@ -39,7 +39,7 @@ class _Watch:
                 self.q = np.array([msg.position[idx[n]] for n in NAMES])
                 self.stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
-        probe.node.create_subscription(JointState, "/joint_states", on_js, 10)
+        probe.node.create_subscription(JointState, "/joint_states", on_js, current_state_qos())  # the current one
         self.jtc = probe.node.create_subscription(JointTrajectory, JTC, self.trajectories.append, 10)
 
     def joints(self) -> np.ndarray:
