@@ -170,6 +170,15 @@ def time_to_sec(stamp: Time) -> float:
     return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
 
 
+def clock_sec(clock) -> float:
+    """An rclpy clock's time now, in seconds, computed as ``time_to_sec`` computes a stamp's, so
+    that a message stamped at the clock's very time compares equal to it. ``nanoseconds * 1e-9``
+    rounds differently: 13.872 s came out 1 ulp above the stamp 13.872, and "a pose stamped at
+    or after now" then waited for the sim's next publish (120 of 728 pushes, 2 to 5 ms each)."""
+    ns = clock.now().nanoseconds
+    return float(ns // 1_000_000_000) + 1e-9 * float(ns % 1_000_000_000)
+
+
 def sec_to_time(t: float) -> Time:
     ns = int(round(t * 1e9))
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)

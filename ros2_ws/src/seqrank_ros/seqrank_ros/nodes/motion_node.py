@@ -31,7 +31,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from seqrank_core.motion import MotionConfig, OutsideWorkspaceError, PushPlanner, UnreachableError
 from seqrank_core.robot import JOINT_NAMES
 from seqrank_interfaces.action import Push
-from seqrank_ros.conversions import time_to_sec, yaw_of
+from seqrank_ros.conversions import clock_sec, time_to_sec, yaw_of
 from seqrank_ros import names, trace, trajectory_cdr
 from seqrank_ros.node_utils import Diagnostics, InThread, run_node
 from seqrank_ros.params import declare_config
@@ -265,7 +265,7 @@ class MotionNode(Node):
             # arm's newest usually is (the one that ended the last push), so nothing is waited for.
             asked_at, joints_seen, since = observed_at, None, f"at or after the goal's state_stamp {observed_at:.3f} s"
         else:
-            asked_at = self.get_clock().now().nanoseconds * 1e-9
+            asked_at = clock_sec(self.get_clock())
             with self._lock:
                 joints_seen = self._q_count
             since = "after the goal"
@@ -308,7 +308,7 @@ class MotionNode(Node):
         clock = self.get_clock()
         msg = trajectory_bytes(traj)  # the message's bytes: Publisher.publish sends them as they are
         trace.mark("motion.message")
-        start = clock.now().nanoseconds * 1e-9
+        start = clock_sec(clock)
         wall_deadline = time.monotonic() + self.config.timeout_margin
         self._traj_pub.publish(msg)  # header stamp 0: start now
         trace.mark("motion.sent")
@@ -322,7 +322,7 @@ class MotionNode(Node):
         reached = 0  # phases announced so far
         arrived = jumped = False
         while True:
-            now = clock.now().nanoseconds * 1e-9
+            now = clock_sec(clock)
             if now < last:
                 # The clock went back: the arm's driver restarted (a respawned sim starts its
                 # clock at 0) and knows nothing of this trajectory. Waiting for the old deadline
@@ -374,7 +374,7 @@ class MotionNode(Node):
         result.block_displacement.x = after.pose.position.x - block.pose.position.x
         result.block_displacement.y = after.pose.position.y - block.pose.position.y
         result.block_displacement.z = after.pose.position.z - block.pose.position.z
-        result.duration = max(0.0, clock.now().nanoseconds * 1e-9 - start)
+        result.duration = max(0.0, clock_sec(clock) - start)
         if not arrived:
             handle.abort()
             with self._lock:
