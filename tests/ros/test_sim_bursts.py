@@ -58,7 +58,7 @@ def test_followup_publishes_come_sooner_then_back_off_to_the_cap() -> None:
     assert gaps == pytest.approx([0.001, 0.002, 0.004, 0.008, 0.01, 0.01])
     assert next_gap(cap_gap, cap_gap) == cap_gap  # the cap alone (fast_followup 0) stays the cap
     assert next_gap(0.0, 0.0) == 0.0  # at real time: every message at its rate
-    assert SimNodeConfig().fast_followup == 0.001
+    assert SimNodeConfig().fast_followup == 0.1
     for bad in (-0.001, 0.2, float("nan")):
         with pytest.raises(ValueError, match="fast_followup must be in"):
             SimNodeConfig(fast_followup=bad)

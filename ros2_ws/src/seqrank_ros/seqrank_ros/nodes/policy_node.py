@@ -252,8 +252,9 @@ class PolicyNode(Node):
             now = self._now(arm)  # (takes arm.lock with several arms: not inside it)
             with arm.fresh:
                 # The look and the wait under one hold of the lock: a pose that came between
-                # them once went unnoticed until the next publish or the 5 ms (101 of 810
-                # pushes waited 2 to 5 ms for poses they already had).
+                # them would go unnoticed until the next one or the 5 ms. (The 2 to 5 ms waits
+                # of 101 of 810 pushes for poses they held were the rounding of "now":
+                # conversions.clock_sec.)
                 went_back, arm.clock_went_back = arm.clock_went_back, False
                 if went_back or now < called_at - CLOCK_BACK_S:
                     raise RuntimeError("the clock went back (the sim restarted?): episode abandoned")

@@ -58,15 +58,20 @@ class SimNodeConfig:
     and to the other nodes: 1.31x the push rate of sim + motion + policy (docs/benchmarks.md).
     A trajectory or a stop that comes during a burst starts at its end, as one that comes during
     a tick starts at the tick's end. 0 turns bursts off. Unused at a real-time factor > 0."""
-    fast_followup: float = 0.001
+    fast_followup: float = 0.1
     """When running faster than real time, the wall gap (s) before the second publish after a
     push's last burst or a reset; it doubles with each publish up to the cap's 1 /
     max_publish_rate. The state that ends a burst, and the scene after a reset, go out at once,
-    past the cap. The consumer's next request usually follows within a few milliseconds: the
-    policy's next goal, for which the motion node waits for a joint state taken after it. That
-    joint state came up to a whole slot later under the cap alone (7.8 ms of a 30 ms push at 100
-    a second), and now comes at most as long after the goal as the goal came after the push's
-    end. Each push adds about 4 publishes. 0 turns it off: the cap alone."""
+    past the cap. 0 turns that off too: the cap alone.
+
+    At 1 ms (the default before) the next publishes followed 1, 2, 4 and 8 ms later, for a goal
+    that waited for a joint state taken after it. The policy's goals now carry the stamp of the
+    state they were chosen from (``Push.Goal.state_stamp``) and wait for nothing, so those
+    publishes only cost the subscribers' CPU: at 0.1 s a loop of pushes publishes little more
+    than each push's end, 1.21x the pushes of the whole suite in 100 s of the demo's
+    fine-tuning (3,529 and 3,076 against 2,998 and 2,440, alternating) and 1.07x sim + motion +
+    policy (docs/benchmarks.md). A client that sends goals with no stamp waits for the next
+    publish after its goal: up to 0.1 s here."""
     pose_rate: float = 30.0
     """Rate of /block_pose, /target_pose and /sim/block_pose_true in Hz of the node's clock (a camera's rate)."""
     max_publish_rate: float = 100.0
