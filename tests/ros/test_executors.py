@@ -89,8 +89,19 @@ def test_an_action_awaiting_in_thread_leaves_the_executor_free(ros_env, executor
         client = RaceFreeActionClient(probe.node, Push, "/test_in_thread/wait")
         assert client.wait_for_server(timeout_sec=60), "the node's action server did not come up"
         probe.wait_for(lambda: ticks.get_subscription_count() >= 1, 60, "the node's subscription")
-        goal = client.send_goal_async(Push.Goal(heading_bin=0))
-        probe.wait_for(goal.done, 30, "the goal's response")
+        # A goal sent right after the server is found can lose its response: the server's
+        # response writer waits only 100 ms for the new client's reader to be discovered, and
+        # drops the response after that (ros2/rmw_fastrtps#418; twice in full runs on a busy
+        # machine, 30 s without an answer). The goal then still runs on the server; another one
+        # is sent, and it is that one's result the test waits for.
+        for attempt in range(3):
+            goal = client.send_goal_async(Push.Goal(heading_bin=0))
+            try:
+                probe.wait_for(goal.done, 10, "the goal's response")
+                break
+            except AssertionError:
+                if attempt == 2:
+                    raise
         assert goal.result().accepted
         result = goal.result().get_result_async()
         deadline = time.monotonic() + 40
