@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import re
+import select
+import subprocess
 import threading
 import time
 from contextlib import contextmanager
@@ -11,6 +13,19 @@ from pathlib import Path
 from typing import Iterator
 
 import yaml
+
+
+def start_when_ready(cmd: list[str], env: dict[str, str], what: str, timeout: float = 60.0) -> subprocess.Popen:
+    """``cmd`` in a process of its own (stdout and stderr piped), once it has printed READY on
+    its first line; killed, and an AssertionError with its stderr, when it prints anything else
+    or nothing within ``timeout`` s: a process that hangs before it must not hang the suite."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    ready, _, _ = select.select([proc.stdout], [], [], timeout)
+    line = proc.stdout.readline().strip() if ready else f"(nothing within {timeout:.0f} s)"
+    if line != "READY":
+        proc.kill()
+        raise AssertionError(f"{what} did not start: {line!r} {proc.stderr.read()}")
+    return proc
 
 
 def current_state_qos():

@@ -245,7 +245,7 @@ def test_reset_episode_refuses_bad_poses_and_places_good_ones(suite) -> None:
 
 
 def _push(probe, heading: int, distance: float = 0.05, state_stamp: float = 0.0, on_feedback=None):
-    from builtin_interfaces.msg import Time
+    from seqrank_ros.conversions import sec_to_time
     from seqrank_ros.node_utils import RaceFreeActionClient  # rclpy's can drop a goal response (rclpy#1123)
     from seqrank_interfaces.action import Push
 
@@ -258,9 +258,8 @@ def _push(probe, heading: int, distance: float = 0.05, state_stamp: float = 0.0,
         if on_feedback is not None:
             on_feedback(f.feedback.phase)
 
-    sec = math.floor(state_stamp)
-    stamp = Time(sec=sec, nanosec=min(999_999_999, round((state_stamp - sec) * 1e9)))
-    future = client.send_goal_async(Push.Goal(heading_bin=heading, distance=distance, state_stamp=stamp),
+    future = client.send_goal_async(Push.Goal(heading_bin=heading, distance=distance,
+                                              state_stamp=sec_to_time(state_stamp)),
                                     feedback_callback=feedback)
     probe.wait_for(future.done, 30, "the goal response")
     handle = future.result()

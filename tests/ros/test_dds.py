@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import select
 import subprocess
 import sys
 import time
@@ -11,19 +10,13 @@ from pathlib import Path
 
 import pytest
 
+from tests.ros.suite import start_when_ready
+
 PEER = str(Path(__file__).with_name("_peer.py"))
 
 
 def _start_peer(ros_env: dict[str, str], *args: str) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, PEER, *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=ros_env)
-    # READY within 60 s, else fail: a peer that hangs before it must not hang the suite.
-    ready, _, _ = select.select([proc.stdout], [], [], 60.0)
-    line = proc.stdout.readline().strip() if ready else "(nothing within 60 s)"
-    if line != "READY":
-        proc.kill()
-        raise AssertionError(f"peer did not start: {line!r} {proc.stderr.read()}")
-    return proc
+    return start_when_ready([sys.executable, PEER, *args], ros_env, "peer")
 
 
 def _finish(proc: subprocess.Popen) -> list[dict]:

@@ -4,14 +4,14 @@
 from __future__ import annotations
 
 import os
-import select
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+
+from tests.ros.suite import start_when_ready
 
 SHM = Path("/dev/shm")
 
@@ -30,14 +30,7 @@ time.sleep(600)
 
 
 def _start(ros_env: dict[str, str], name: str) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-c", PARTICIPANT, name], stdout=subprocess.PIPE, text=True,
-                            env=ros_env, stderr=subprocess.DEVNULL)
-    ready, _, _ = select.select([proc.stdout], [], [], 60.0)
-    line = proc.stdout.readline().strip() if ready else "(nothing within 60 s)"
-    if line != "READY":
-        proc.kill()
-        raise AssertionError(f"participant did not start: {line!r}")
-    return proc
+    return start_when_ready([sys.executable, "-c", PARTICIPANT, name], ros_env, "participant")
 
 
 def _files() -> set[str]:
@@ -64,7 +57,7 @@ def test_a_killed_participants_shared_memory_is_removed_and_a_live_ones_kept(ros
         left = _files()
         assert not (killed_files & left), f"zombie files stayed: {sorted(killed_files & left)}"
         assert live_files <= left, f"a live process's files were removed: {sorted(live_files - left)}"
-        # The live participant still works: a second clean leaves it be, and it still exits cleanly.
+        # A second clean leaves the live participant's files be, and it is still running.
         clean_zombies()
         assert live_files <= _files()
         assert live.poll() is None
