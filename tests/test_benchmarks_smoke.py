@@ -18,6 +18,7 @@ BENCH_THROUGHPUT = ROOT / "tests" / "benchmarks" / "bench_throughput.py"
 THROUGHPUT_FIGURES = {
     "sim": {"in_process_actions_per_s"},
     "loop": {"ros_loop_actions_per_s", "ratio_ros_over_in_process"},
+    "full_loop": {"full_loop_actions_per_s", "ratio_full_loop_over_in_process"},
     "planning": {"planning_ms_p50", "planning_ms_p99"},
     "reward": {"reward_update_s_median", "reward_update_s_p90", "reward_epoch_ms_median"},
     "dqn": {"dqn_update_ms_median", "dqn_update_ms_p99", "dqn_update_ms_mean", "dqn_relabel_ms_median"},
@@ -61,3 +62,6 @@ def test_bench_throughput_quick_all_parts(tmp_path: Path, ros_env: dict[str, str
     nodes = result["parts"]["nodes"]
     assert nodes["respawns"] == 0
     assert nodes["steps"] > 0
+    # The full loop is every node of the suite but the console, each a process of its own.
+    assert set(result["parts"]["full_loop"]["cpu_percent_of_one_core"]) == {
+        "sim", "motion", "policy", "preference", "teacher", "recorder"}

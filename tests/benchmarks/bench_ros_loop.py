@@ -4,6 +4,10 @@ Prints (and writes as JSON with --json-out):
 - in-process actions/s of ``sim.make_env`` with random pushes (the same physics and planner);
 - ROS-loop actions/s: sim, motion and policy nodes in their own processes (real DDS, policy on
   the true reward so no teacher is needed), counted from /policy/transition after a warm-up;
+  with ``--full`` the full loop instead, every node of `seqrank up` but the console (sim, motion,
+  policy, preference, teacher, recorder): the policy on the learned reward, queries from the
+  first transition, the oracle teacher answering, every topic recorded, the sim's publish cap at
+  `seqrank up`'s; the answers and reward models of the window too;
 - their ratio;
 - with ``--arms 1 2 ...``: the ROS loop's rate with K arms (``seqrank up --arms K``: K sim + motion
   pairs under /arm<k>, the one policy acting on all of them), each K in a fresh process, and its
@@ -13,7 +17,7 @@ Prints (and writes as JSON with --json-out):
 - CPU per node (utime+stime from /proc over the measured window, as a percentage of one core).
 
 Usage: python tests/benchmarks/bench_ros_loop.py [--seconds 60] [--pushes 40] [--arms 1 2]
-[--rounds 1] [--json-out FILE]
+[--rounds 1] [--full] [--json-out FILE]
 """
 
 from __future__ import annotations
@@ -65,30 +69,56 @@ def _params(base: dict, sets: list[str] | None) -> dict:
     return tree
 
 
-def ros_loop(seconds: float, warmup: float, arms: int = 1, sets: list[str] | None = None) -> dict:
+#: The loop of the ROS-loop figure: the arm, its motion and the policy (on the true reward).
+LOOP = ["sim", "motion", "policy"]
+#: The full loop (issue 14): every node of `seqrank up` but the console, each in its own process.
+FULL_LOOP = ["sim", "motion", "policy", "preference", "teacher", "recorder"]
+
+
+def ros_loop(seconds: float, warmup: float, arms: int = 1, sets: list[str] | None = None,
+             full: bool = False) -> dict:
+    """/policy/transition rate of the LOOP nodes (``full``: FULL_LOOP) after ``warmup`` seconds
+    from the first transition, over ``seconds``, and each node's CPU over that window."""
     from tests.ros.suite import Probe, running_nodes
-    from seqrank_interfaces.msg import Transition
+    from seqrank_cli.up import SUITE_MAX_PUBLISH_RATE
+    from seqrank_interfaces.msg import Preference, RewardModel, Transition
+    from seqrank_ros import names
 
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
-        params = _params({"sim": {"ros__parameters": {"real_time_factor": 0.0}},
-                          "policy": {"ros__parameters": {"reward_source": "true"}}}, sets)
-        with running_nodes(["sim", "motion", "policy"], Path(tmp), params, arms=arms) as launcher:
+        if full:  # as `seqrank up` runs it (its publish cap), the bag in tmp, queries from the start
+            base = {"sim": {"ros__parameters": {"real_time_factor": 0.0, "max_publish_rate": SUITE_MAX_PUBLISH_RATE}},
+                    "recorder": {"ros__parameters": {"output": f"{tmp}/bag"}}}
+        else:
+            base = {"sim": {"ros__parameters": {"real_time_factor": 0.0}},
+                    "policy": {"ros__parameters": {"reward_source": "true"}}}
+        params = _params(base, sets)
+        with running_nodes(FULL_LOOP if full else LOOP, Path(tmp), params, arms=arms) as launcher:
             probe = Probe("bench_loop")
             stamps: list[float] = []
-            probe.node.create_subscription(Transition, "/policy/transition",
+            seen = {"answers": 0, "reward_models": 0}
+            probe.node.create_subscription(Transition, names.TRANSITION,
                                            lambda _m: stamps.append(time.monotonic()), 100)
+            if full:
+                probe.node.create_subscription(Preference, names.ANSWERS,
+                                               lambda _m: seen.__setitem__("answers", seen["answers"] + 1), 100)
+                probe.node.create_subscription(
+                    RewardModel, names.REWARD_MODEL,
+                    lambda _m: seen.__setitem__("reward_models", seen["reward_models"] + 1), 10)
             probe.wait_for(lambda: len(stamps) > 0, 120, "the first transition")
             time.sleep(warmup)
             pids = {c.name: c.proc.pid for c in launcher.children}
             cpu0 = {n: _cpu_seconds(p) for n, p in pids.items()}
-            n0, t0 = len(stamps), time.monotonic()
+            n0, t0, seen0 = len(stamps), time.monotonic(), dict(seen)
             time.sleep(seconds)
-            n1, t1 = len(stamps), time.monotonic()
+            n1, t1, seen1 = len(stamps), time.monotonic(), dict(seen)
             cpu1 = {n: _cpu_seconds(p) for n, p in pids.items()}
             probe.close()
     out["ros_actions_per_s"] = (n1 - n0) / (t1 - t0)
     out["cpu_percent_of_one_core"] = {n: round(100 * (cpu1[n] - cpu0[n]) / (t1 - t0), 1) for n in cpu0}
+    if full:
+        out["nodes"] = FULL_LOOP
+        out.update({f"{k}_in_window": seen1[k] - seen0[k] for k in seen})
     return out
 
 
@@ -170,13 +200,15 @@ def push_latency(pushes: int, sets: list[str] | None = None) -> dict:
 
 #: The stages of one push of the policy's loop, as seqrank_ros.trace marks them: (from, to).
 #: ``sim.burst.first`` / ``.last`` are the push's first and last burst of physics, and
-#: ``sim.publish.after`` the sim's first publish after the last one.
+#: ``sim.publish.after`` the sim's first publish after the last one, ``motion.joints.after`` the
+#: first joint state the motion node's callback took after that publish.
 STAGES = (("policy.goal", "motion.goal"), ("motion.goal", "policy.accepted"),
           ("policy.accepted", "motion.state"), ("motion.state", "motion.planned"),
           ("motion.planned", "motion.message"), ("motion.message", "motion.sent"),
           ("motion.sent", "sim.trajectory"), ("sim.trajectory", "sim.burst.first"),
           ("sim.burst.first", "sim.burst.last"), ("sim.burst.last", "sim.publish.after"),
-          ("sim.publish.after", "motion.arrived"), ("motion.arrived", "motion.succeeded"),
+          ("sim.publish.after", "motion.joints.after"), ("motion.joints.after", "motion.arrived"),
+          ("motion.arrived", "motion.succeeded"),
           ("motion.succeeded", "policy.result"), ("policy.result", "policy.poses"),
           ("policy.poses", "policy.observed"), ("policy.observed", "policy.goal.next"))
 #: What each stage is, for the printout.
@@ -189,6 +221,8 @@ STAGE_NOTES = {
     ("sim.burst.first", "sim.burst.last"): "the other bursts (the trajectory and the hold after it)",
     ("motion.message", "motion.sent"): "the message published (serialised)",
     ("sim.burst.last", "sim.publish.after"): "the sim's publish of the settled state",
+    ("sim.publish.after", "motion.joints.after"): "DDS, and the motion node's executor (held by the push's poll)",
+    ("motion.joints.after", "motion.arrived"): "the push thread wakes and sees the arm arrived",
     ("policy.result", "policy.poses"): "the policy waits for poses taken after the push",
     ("policy.poses", "policy.observed"): "the learner stores the transition (its DQN step runs during the next push)",
     ("policy.observed", "policy.goal.next"): "the transition published, the next action chosen",
@@ -216,6 +250,7 @@ def trace_stages(events: list[tuple[int, str]], skip: int = 20) -> dict:
     import bisect
 
     publishes = [t for t, e in events if e == "sim.publish"]
+    joints = [t for t, e in events if e == "motion.joints"]
     pushes, current = [], None
     for t, e in events:
         if e == "policy.episode":  # the push before a reset: its last stage has the reset in it
@@ -225,7 +260,7 @@ def trace_stages(events: list[tuple[int, str]], skip: int = 20) -> dict:
                 current["policy.goal.next"] = t
                 pushes.append(current)
             current = {"policy.goal": t}
-        elif current is None or e == "sim.publish":
+        elif current is None or e in ("sim.publish", "motion.joints"):
             continue
         elif e == "sim.burst":
             current.setdefault("sim.burst.first", t)
@@ -237,6 +272,9 @@ def trace_stages(events: list[tuple[int, str]], skip: int = 20) -> dict:
             i = bisect.bisect_left(publishes, p["sim.burst.last"])
             if i < len(publishes):
                 p["sim.publish.after"] = publishes[i]
+                j = bisect.bisect_left(joints, publishes[i])
+                if j < len(joints):
+                    p["motion.joints.after"] = joints[j]
     needed = {name for stage in STAGES for name in stage}
     done = [p for p in pushes[min(skip, len(pushes) // 5):] if needed <= p.keys()
             and all(p[a] <= p[b] for a, b in STAGES if (a, b) != ("policy.accepted", "motion.state"))]
@@ -249,12 +287,12 @@ def trace_stages(events: list[tuple[int, str]], skip: int = 20) -> dict:
             "push_ms_median": float(np.median(whole)) if whole else float("nan")}
 
 
-def traced_loop(seconds: float, warmup: float, sets: list[str] | None = None) -> dict:
+def traced_loop(seconds: float, warmup: float, sets: list[str] | None = None, full: bool = False) -> dict:
     """The one-arm loop with seqrank_ros.trace on in every node: where a push's wall time goes."""
     with tempfile.TemporaryDirectory() as folder:
         os.environ["SEQRANK_TRACE"] = folder  # the nodes' environment (running_nodes copies it)
         try:
-            got = ros_loop(seconds, warmup, 1, sets)
+            got = ros_loop(seconds, warmup, 1, sets, full)
         finally:
             del os.environ["SEQRANK_TRACE"]
         stages = trace_stages(read_trace(Path(folder)))
@@ -285,6 +323,9 @@ def main() -> int:
                          "without it (an A/B pair in one run); env:NAME=VALUE sets an environment "
                          "variable of the nodes instead, e.g. env:SEQRANK_EXECUTOR=single")
     ap.add_argument("--rounds", type=int, default=1, help="passes over --arms (alternating, for the noise)")
+    ap.add_argument("--full", action="store_true",
+                    help="the full loop (every node of `seqrank up` but the console) instead of sim, motion "
+                         "and policy, in every loop phase (--ab and --trace included)")
     ap.add_argument("--trace", action="store_true",
                     help="also run the one-arm loop once with seqrank_ros.trace on in every node, and "
                          "print where a push's wall time goes, stage by stage")
@@ -297,9 +338,9 @@ def main() -> int:
     torch.set_num_threads(1)
     if args.phase:
         fn = {"in_process": lambda: {"in_process_actions_per_s": in_process(args.actions)},
-              "loop": lambda: ros_loop(args.seconds, args.warmup, args.arms[0], args.set),
+              "loop": lambda: ros_loop(args.seconds, args.warmup, args.arms[0], args.set, args.full),
               "latency": lambda: push_latency(args.pushes, args.set),
-              "trace": lambda: traced_loop(args.seconds, args.warmup, args.set)}[args.phase]
+              "trace": lambda: traced_loop(args.seconds, args.warmup, args.set, args.full)}[args.phase]
         print("RESULT " + json.dumps(fn()))
         return 0
     import subprocess
@@ -319,7 +360,8 @@ def main() -> int:
         sets = [a for item in args.set + ([variant] if variant else []) for a in ("--set", item)]
         out = subprocess.run([sys.executable, __file__, "--phase", phase, "--seconds", str(args.seconds),
                               "--warmup", str(args.warmup), "--pushes", str(args.pushes),
-                              "--actions", str(args.actions), "--arms", str(arms), *sets],
+                              "--actions", str(args.actions), "--arms", str(arms), *sets,
+                              *(["--full"] if args.full else [])],
                              capture_output=True, text=True, env=env)
         line = next((l for l in out.stdout.splitlines() if l.startswith("RESULT ")), None)
         if line is None:

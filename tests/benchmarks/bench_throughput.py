@@ -6,6 +6,11 @@ Parts (``--parts``, default all), each reusing the other benchmark scripts' func
   pushes, median over ``--repeats``);
 - ``loop``: ROS-loop actions/s, sim + motion + policy nodes over real DDS
   (bench_ros_loop.ros_loop, in a process of its own), and its ratio to ``sim``;
+- ``full_loop``: the same for the full loop of issue 14, every node of `seqrank up` but the
+  console (sim, motion, policy, preference, teacher, recorder), each in its own process: the
+  policy on the learned reward, queries from the first transition, the oracle teacher
+  answering, the recorder writing every topic to a bag, the sim's publish cap at `seqrank up`'s
+  (bench_ros_loop.ros_loop with ``full=True``); also the answers and reward models in the window;
 - ``planning``: PushPlanner time per push, p50/p99 (bench_motion.plan_pushes);
 - ``reward``: ``RewardModel.train`` on the pairs of a session of ``--answers`` answers (root
   method, oracle teacher) over H=10 windows of ``--env-steps`` real env steps, through the
@@ -58,7 +63,7 @@ import bench_motion  # noqa: E402
 import bench_ros_loop  # noqa: E402
 from bench_sim import _greedy  # noqa: E402
 
-PARTS = ("sim", "loop", "planning", "reward", "dqn", "nodes", "trainer")
+PARTS = ("sim", "loop", "full_loop", "planning", "reward", "dqn", "nodes", "trainer")
 #: Settings of a full run and of ``--quick`` (a smoke run of well under a minute).
 FULL = {"repeats": 3, "actions": 200, "loop_seconds": 60.0, "loop_warmup": 10.0, "pushes": 500,
         "env_steps": 1500, "answers": 800, "reward_repeats": 5, "dqn_updates": 2000, "relabel_repeats": 10,
@@ -88,10 +93,11 @@ def bench_sim_rate(actions: int, repeats: int) -> dict[str, Any]:
             "actions_per_s_median": float(np.median(rates))}
 
 
-def bench_loop(seconds: float, warmup: float) -> dict[str, Any]:
-    """bench_ros_loop.ros_loop in a process of its own (one rclpy init per process)."""
+def bench_loop(seconds: float, warmup: float, part: str = "loop") -> dict[str, Any]:
+    """bench_ros_loop.ros_loop in a process of its own (one rclpy init per process); ``part``
+    ``full_loop`` runs the full loop (every node but the console)."""
     # ros_loop waits up to 120 s for the first transition; the node shutdown takes a few more.
-    return _child("loop", ["--loop-seconds", str(seconds), "--loop-warmup", str(warmup)],
+    return _child(part, ["--loop-seconds", str(seconds), "--loop-warmup", str(warmup)],
                   timeout=300 + seconds + warmup)
 
 
@@ -342,6 +348,10 @@ DEFINITIONS = {
     "ros_loop_actions_per_s": "/policy/transition rate of sim+motion+policy nodes over DDS (true reward, no "
                               "teacher), after a warm-up",
     "ratio_ros_over_in_process": "ros_loop_actions_per_s / in_process_actions_per_s",
+    "full_loop_actions_per_s": "/policy/transition rate of the full loop, sim+motion+policy+preference+teacher+"
+                               "recorder nodes over DDS (learned reward, oracle teacher answering from the first "
+                               "transition, every topic recorded), after a warm-up",
+    "ratio_full_loop_over_in_process": "full_loop_actions_per_s / in_process_actions_per_s",
     "planning_ms_p50/p99": "PushPlanner.plan_push per push (IK + Ruckig), chained pushes as in bench_motion",
     "reward_update_s_median/p90": "PreferenceCollector.start_training().run(): RewardModel.train of a fresh "
                                   "model on 90 % of the session's pairs, early stop at 97 % train accuracy",
@@ -363,6 +373,10 @@ def figures_of(r: dict[str, Any]) -> dict[str, float]:
         f["ros_loop_actions_per_s"] = r["loop"]["ros_actions_per_s"]
         if "sim" in r:
             f["ratio_ros_over_in_process"] = f["ros_loop_actions_per_s"] / f["in_process_actions_per_s"]
+    if "full_loop" in r:
+        f["full_loop_actions_per_s"] = r["full_loop"]["ros_actions_per_s"]
+        if "sim" in r:
+            f["ratio_full_loop_over_in_process"] = f["full_loop_actions_per_s"] / f["in_process_actions_per_s"]
     if "planning" in r:
         f["planning_ms_p50"], f["planning_ms_p99"] = r["planning"]["ms_p50"], r["planning"]["ms_p99"]
     if "reward" in r:
@@ -415,14 +429,13 @@ def write_png(result: dict[str, Any], path: Path) -> None:
     ax.set_xlabel("ms (log scale)")
     ax.set_title("timings")
     ax = axes[2]
-    rates = {k: f[v] for k, v in (("in-process", "in_process_actions_per_s"), ("ROS loop", "ros_loop_actions_per_s"))
-             if v in f}
-    ax.bar(list(rates), list(rates.values()), color=["C0", "C3"][: len(rates)])
+    rates = {k: f[v] for k, v in (("in-process", "in_process_actions_per_s"),
+                                  ("ROS loop\n(3 nodes)", "ros_loop_actions_per_s"),
+                                  ("full loop\n(6 nodes)", "full_loop_actions_per_s")) if v in f}
+    ax.bar(list(rates), list(rates.values()), color=["C0", "C3", "C4"][: len(rates)])
     ax.set_ylabel("push actions / s")
-    title = "actions per second"
-    if "ratio_ros_over_in_process" in f:
-        title += f" (ratio {f['ratio_ros_over_in_process']:.3f})"
-    ax.set_title(title)
+    ratios = [f"{f[k]:.3f}" for k in ("ratio_ros_over_in_process", "ratio_full_loop_over_in_process") if k in f]
+    ax.set_title("actions per second" + (f" (ratios {' / '.join(ratios)})" if ratios else ""))
     for ax, shown in zip(axes, (mem, rows, rates)):
         if not shown:
             ax.text(0.5, 0.5, "not measured", ha="center", va="center", transform=ax.transAxes)
@@ -441,8 +454,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", default=str(HERE / "results"), help="folder for throughput.json and throughput.png")
     ap.add_argument("--seed", type=int, default=0)
     for key, help_ in (("repeats", "in-process repetitions (sim)"), ("actions", "actions per sim repetition"),
-                       ("loop_seconds", "measured window of the ROS loop [s]"),
-                       ("loop_warmup", "ROS loop warm-up after its first transition [s]"),
+                       ("loop_seconds", "measured window of the ROS loop and of the full loop [s]"),
+                       ("loop_warmup", "warm-up of each loop after its first transition [s]"),
                        ("pushes", "pushes planned (planning)"), ("env_steps", "real env steps for reward/dqn"),
                        ("answers", "teacher answers of the reward-model session"),
                        ("reward_repeats", "reward-model trainings timed"), ("dqn_updates", "DQN updates timed"),
@@ -451,7 +464,7 @@ def _parser() -> argparse.ArgumentParser:
                        ("trainer_steps", "steps of the seqrank train run (trainer)")):
         ap.add_argument("--" + key.replace("_", "-"), type=type(FULL[key]), default=None,
                         help=f"{help_} (default {FULL[key]}; --quick {QUICK[key]})")
-    ap.add_argument("--child", choices=("loop",), default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--child", choices=("loop", "full_loop"), default=None, help=argparse.SUPPRESS)
     return ap
 
 
@@ -467,8 +480,9 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    if args.child == "loop":  # a fresh process: rclpy is initialised once per process
-        print("RESULT " + json.dumps(bench_ros_loop.ros_loop(args.loop_seconds, args.loop_warmup)), flush=True)
+    if args.child:  # a fresh process: rclpy is initialised once per process
+        result = bench_ros_loop.ros_loop(args.loop_seconds, args.loop_warmup, full=args.child == "full_loop")
+        print("RESULT " + json.dumps(result), flush=True)
         return 0
 
     out = Path(args.out)
@@ -482,8 +496,8 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         if part == "sim":
             parts[part] = bench_sim_rate(args.actions, args.repeats)
-        elif part == "loop":
-            parts[part] = bench_loop(args.loop_seconds, args.loop_warmup)
+        elif part in ("loop", "full_loop"):
+            parts[part] = bench_loop(args.loop_seconds, args.loop_warmup, part)
         elif part == "planning":
             parts[part] = bench_planning(args.pushes, args.seed)
         elif part == "reward":

@@ -35,6 +35,7 @@ def _push(t0: int, ms: dict[str, float], bursts: int = 3) -> list[tuple[int, str
     first, last = ms["sim.trajectory"] + 1.0, ms["sim.trajectory"] + 6.0
     events += [(t0 + int((first + i * (last - first) / (bursts - 1)) * 1e6), "sim.burst") for i in range(bursts)]
     events.append((t0 + int((last + 0.5) * 1e6), "sim.publish"))
+    events.append((t0 + int((last + 1.2) * 1e6), "motion.joints"))
     return events
 
 
@@ -66,7 +67,8 @@ def test_stages_of_pushes_from_their_marks() -> None:
     assert by_stage[("policy.accepted", "motion.state")] == pytest.approx(2.0)
     assert by_stage[("sim.burst.first", "sim.burst.last")] == pytest.approx(5.0)
     assert by_stage[("sim.burst.last", "sim.publish.after")] == pytest.approx(0.5)
-    assert by_stage[("sim.publish.after", "motion.arrived")] == pytest.approx(1.5)
+    assert by_stage[("sim.publish.after", "motion.joints.after")] == pytest.approx(0.7)
+    assert by_stage[("motion.joints.after", "motion.arrived")] == pytest.approx(0.8)
     assert by_stage[("policy.observed", "policy.goal.next")] == pytest.approx(1.0)
 
 

@@ -13,7 +13,8 @@ of the policy's loop:
 ``policy.accepted``, ``motion.execute``, ``motion.state`` (joints and a block pose taken after
 the goal are in), ``motion.planned``, ``motion.message`` (the trajectory message is built),
 ``motion.sent``, ``sim.trajectory`` (the sim took it), ``sim.burst`` (each burst of physics,
-fast_burst), ``sim.publish`` (each publish of /clock and the state topics), ``motion.arrived``
+fast_burst), ``sim.publish`` (each publish of /clock and the state topics), ``motion.joints``
+(each joint state the motion node's executor hands to its callback), ``motion.arrived``
 (the wait for the arm ended: it arrived and settled, or the push failed), ``motion.succeeded``, ``policy.result``, ``policy.poses`` (poses
 taken after the push), ``policy.observed`` (the learner took the transition).
 """

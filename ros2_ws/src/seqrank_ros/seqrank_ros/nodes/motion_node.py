@@ -162,6 +162,7 @@ class MotionNode(Node):
         except ValueError as exc:  # a malformed message keeps the last good state
             self._drop(f"/joint_states: {exc}")
             return
+        trace.mark("motion.joints")  # when the executor takes it: the push coroutine's poll holds it up
         if q is not None:  # None: another device's joints on the topic
             with self._lock:
                 self._q = q
