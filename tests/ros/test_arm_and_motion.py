@@ -249,8 +249,13 @@ def _push(probe, heading: int, distance: float = 0.05, state_stamp: float = 0.0,
     from seqrank_ros.node_utils import RaceFreeActionClient  # rclpy's can drop a goal response (rclpy#1123)
     from seqrank_interfaces.action import Push
 
-    client = RaceFreeActionClient(probe.node, Push, "/motion/push")
-    assert client.wait_for_server(timeout_sec=30), "no /motion/push server"
+    # One client per probe (the module's suite), not one per push: each new client's first goal
+    # can lose its response while the server's writer is still matching the client's reader
+    # (DDS discovery, rmw_fastrtps#418), and a resent goal would be a second push.
+    client = getattr(probe, "push_client", None)
+    if client is None:
+        client = probe.push_client = RaceFreeActionClient(probe.node, Push, "/motion/push")
+        assert client.wait_for_server(timeout_sec=30), "no /motion/push server"
     phases = []
 
     def feedback(f):
