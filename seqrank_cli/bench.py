@@ -31,7 +31,8 @@ SUMMARIES = {
     "ranking": "time per answer of the incremental closure at 10k segments",
     "motion": "push planning time (IK + Ruckig)",
     "sim": "push actions/s of the MuJoCo env",
-    "ros_loop": "ROS loop vs in-process env throughput, push latency; --arms 1 2 ... for several arms",
+    "ros_loop": ("ROS loop vs in-process env throughput, push latency; --arms 1 2 ... for several arms; "
+                 "--full for the six-node loop"),
     "optim": "Adam's fused kernel against the plain loop: DQN update and reward-model training (a minute)",
     "executors": "CPU per message of rclpy's EventsExecutor, SingleThreaded and MultiThreaded executors",
     "bags": "recorder loss and throughput, player timing",

@@ -348,9 +348,9 @@ DEFINITIONS = {
     "ros_loop_actions_per_s": "/policy/transition rate of sim+motion+policy nodes over DDS (true reward, no "
                               "teacher), after a warm-up",
     "ratio_ros_over_in_process": "ros_loop_actions_per_s / in_process_actions_per_s",
-    "full_loop_actions_per_s": "/policy/transition rate of the full loop, sim+motion+policy+preference+teacher+"
-                               "recorder nodes over DDS (learned reward, oracle teacher answering from the first "
-                               "transition, every topic recorded), after a warm-up",
+    "full_loop_actions_per_s": "/policy/transition rate of the full loop, sim+motion+policy+preference+"
+                               "teacher+recorder nodes over DDS (learned reward, oracle teacher answering "
+                               "from the first transition, every topic recorded), after a warm-up",
     "ratio_full_loop_over_in_process": "full_loop_actions_per_s / in_process_actions_per_s",
     "planning_ms_p50/p99": "PushPlanner.plan_push per push (IK + Ruckig), chained pushes as in bench_motion",
     "reward_update_s_median/p90": "PreferenceCollector.start_training().run(): RewardModel.train of a fresh "
