@@ -138,12 +138,18 @@ def push_latency(pushes: int, sets: list[str] | None = None) -> dict:
     time goes: goal sent -> accepted; -> the motion node's trajectory seen on the controller
     topic (it waited for joints and a block pose taken after the goal, then planned); -> the
     result (the sim ran the trajectory, the motion node saw the arm arrive and settle and took a
-    block pose after that). Also the sim time one push takes, trajectory and idle running included."""
+    block pose after that). Also the sim time one push takes, trajectory and idle running included.
+
+    Each goal carries the stamp of the newest block pose the client has, at least the reset's
+    (``Push.Goal.state_stamp``), as the policy's goals do: a goal without one waits for the sim's
+    next publish, up to ``sim.fast_followup`` (0.1 s) after the last push's end."""
+    from geometry_msgs.msg import PoseStamped
+    from seqrank_ros.conversions import time_to_sec
     from seqrank_ros.node_utils import RaceFreeActionClient
     from rosgraph_msgs.msg import Clock
     from trajectory_msgs.msg import JointTrajectory
 
-    from tests.ros.suite import Probe, running_nodes
+    from tests.ros.suite import Probe, current_state_qos, running_nodes
     from seqrank_interfaces.action import Push
     from seqrank_interfaces.srv import ResetEpisode
     from seqrank_ros import names
@@ -153,11 +159,14 @@ def push_latency(pushes: int, sets: list[str] | None = None) -> dict:
         params = _params({"sim": {"ros__parameters": {"real_time_factor": 0.0}}}, sets)
         with running_nodes(["sim", "motion"], Path(tmp), params):
             probe = Probe("bench_push", executor="events")
-            seen: dict = {"trajectory_at": None, "clock": 0.0}
+            seen: dict = {"trajectory_at": None, "clock": 0.0, "block_stamp": None}
             probe.node.create_subscription(JointTrajectory, names.JTC_TOPIC,
                                            lambda _m: seen.__setitem__("trajectory_at", time.perf_counter()), 10)
             probe.node.create_subscription(
                 Clock, names.CLOCK, lambda m: seen.__setitem__("clock", m.clock.sec + m.clock.nanosec * 1e-9), 10)
+            probe.node.create_subscription(PoseStamped, names.BLOCK_POSE,
+                                           lambda m: seen.__setitem__("block_stamp", m.header.stamp),
+                                           current_state_qos())
             client = RaceFreeActionClient(probe.node, Push, names.PUSH_ACTION)
             assert client.wait_for_server(timeout_sec=60)
             # Warm-up push, not timed: the first goal's response can be lost while the server's
@@ -177,11 +186,15 @@ def push_latency(pushes: int, sets: list[str] | None = None) -> dict:
             rng = np.random.default_rng(0)
             for i in range(pushes):
                 if i % 10 == 0:
-                    probe.call(ResetEpisode, names.RESET_EPISODE, ResetEpisode.Request(seed=i))
+                    reset = probe.call(ResetEpisode, names.RESET_EPISODE, ResetEpisode.Request(seed=i))
+                    floor = reset.block_pose.header.stamp  # no state from before the reset
+                latest = seen["block_stamp"]
+                stamp = latest if latest is not None and time_to_sec(latest) >= time_to_sec(floor) else floor
                 seen["trajectory_at"] = None
                 clock0 = seen["clock"]
                 t0 = time.perf_counter()
-                goal = client.send_goal_async(Push.Goal(heading_bin=int(rng.integers(8)), distance=0.05))
+                goal = client.send_goal_async(Push.Goal(heading_bin=int(rng.integers(8)), distance=0.05,
+                                                        state_stamp=stamp))
                 wait_done(goal)
                 t1 = time.perf_counter()
                 res = goal.result().get_result_async()
