@@ -57,6 +57,14 @@ def test_bench_sim_small() -> None:
     assert re.search(r"actions/s", out) and "physics" in out
 
 
+def test_bench_sim_node_slices_small(ros_env: dict[str, str]) -> None:
+    """The sim node's slices against SimArm.execute: a row per mode and round, figures positive."""
+    out = _bench("sim", "--node-slices", "--actions", "4", "--rounds", "1", env=ros_env)
+    rows = [line for line in out.splitlines() if "ms a sim second" in line]
+    assert len(rows) == 2 and any("sim node" in r for r in rows) and any("execute" in r for r in rows)
+    assert all(x > 0 for r in rows for x in _numbers(r.split(")", 1)[-1]))
+
+
 def test_bench_label_store_small(tmp_path: Path) -> None:
     out = _bench("label_store", "--answers", "30", "--episodes", "20", "--dir", str(tmp_path))
     for line in ("in memory", "label store", "resume", "file size"):

@@ -8,6 +8,11 @@ It prints figures (no asserts): the in-process rate of env steps with a random/g
 follower), the MuJoCo steps each action takes, simulated seconds per action, the raw MuJoCo step
 rate of the scene, and how much of that raw rate a push gets.
 
+``seqrank bench sim --node-slices [--actions 150] [--rounds 2]`` times a push's physics as the
+sim node steps it as fast as possible (``sim_node.slice_steps``: bursts of ``fast_burst`` through
+the trajectory and the hold after it) against ``SimArm.execute`` (the in-process env), on the
+same planned pushes, alternating round by round: ms and sim seconds a push, ms a sim second.
+
 ``legacy`` rows run the same pushes with the physics settings before the speed work
 (``SceneConfig(block_sleep=False, early_settle=False)``: the block never sleeps, every settle
 lasts the full 0.2 s), interleaved round by round with the defaults so that both see the same
@@ -183,6 +188,49 @@ def compare_with(rev: str, rounds: int, actions: int) -> int:
     return 0
 
 
+def node_slices(pushes: int, seed: int) -> dict[str, float]:
+    """Physics of ``pushes`` planned random pushes stepped as the sim node steps them as fast as
+    possible (``mode`` node: ``slice_steps`` bursts, ``SimNodeConfig.fast_burst`` long, through the
+    trajectory and until the hold after it ends) and as the in-process env does (execute:
+    ``SimArm.execute``, the trajectory in one call, then a settle that ends once block and arm are
+    at rest). Only the stepping is timed; planning, observing and resets are not."""
+    sys.path.insert(0, str(REPO / "ros2_ws" / "src" / "seqrank_ros"))
+    from seqrank_core.ik import UnreachableError
+    from seqrank_ros.nodes.sim_node import SimNodeConfig, slice_steps
+
+    cfg = SimNodeConfig()
+    out: dict[str, float] = {}
+    for mode in ("execute", "node"):
+        env = make_env(seed=seed)
+        rng = np.random.default_rng(seed)
+        env.reset(seed=seed)
+        arm, dt = env.arm, env.arm.timestep
+        tick, burst = max(1, round(cfg.fast_tick / dt)), round(cfg.fast_burst / dt)
+        wall = sim_s = 0.0
+        for i in range(pushes):
+            if i % 10 == 9:
+                env.reset()
+            try:
+                traj = env.planner.plan_push(arm.joint_positions, env._observed_xy, int(rng.integers(8)),
+                                             env.push_distance)
+            except UnreachableError:
+                continue
+            t0, s0 = time.perf_counter(), arm.time
+            if mode == "execute":
+                arm.execute(traj, settle_time=env.config.settle_time)
+            else:
+                arm.set_trajectory(traj.t, traj.q, traj.qd)
+                while (n := slice_steps(arm.follower, arm.time, tick, max(tick, burst), cfg.fast_burst, dt)) > tick:
+                    arm.step(n)
+            wall += time.perf_counter() - t0
+            sim_s += arm.time - s0
+            env._observe()
+        out[f"{mode}_ms_per_push"] = 1e3 * wall / pushes
+        out[f"{mode}_sim_s_per_push"] = sim_s / pushes
+        out[f"{mode}_ms_per_sim_s"] = 1e3 * wall / sim_s
+    return out
+
+
 def _median(rows: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
 
@@ -195,6 +243,8 @@ def main() -> int:
     parser.add_argument("--no-legacy", action="store_true", help="skip the legacy-physics rows")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--baseline", metavar="REV", help="compare with git revision REV")
+    parser.add_argument("--node-slices", action="store_true",
+                        help="a push's physics as the sim node steps it against SimArm.execute (--actions pushes)")
     parser.add_argument("--worker-cpu", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -205,6 +255,13 @@ def main() -> int:
         return 0
     if args.baseline:
         return compare_with(args.baseline, args.rounds, args.actions)
+    if args.node_slices:
+        rows_ = [node_slices(args.actions, args.seed) for _ in range(args.rounds)]
+        for mode, what in (("execute", "SimArm.execute (in process)"), ("node", "the sim node's slices")):
+            for r in rows_:
+                print(f"{what:30s} {r[mode + '_ms_per_push']:6.2f} ms a push, {r[mode + '_sim_s_per_push']:.3f} s "
+                      f"of sim time, {r[mode + '_ms_per_sim_s']:.2f} ms a sim second")
+        return 0
     variants = {"default": None} if args.no_legacy else {"default": None, "legacy": _legacy()}
     raw = {name: _median([bench_raw_physics(scene=scene) for _ in range(args.rounds)])
            for name, scene in variants.items()}
