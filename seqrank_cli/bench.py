@@ -30,7 +30,7 @@ SUMMARIES = {
                        "wrong pairs, by method, teacher and protocol (5 seeds)",
     "ranking": "time per answer of the incremental closure at 10k segments",
     "motion": "push planning time (IK + Ruckig)",
-    "sim": "push actions/s of the MuJoCo env",
+    "sim": "push actions/s of the MuJoCo env; --node-slices: a push's physics as the sim node steps it",
     "ros_loop": ("ROS loop vs in-process env throughput, push latency; --arms 1 2 ... for several arms; "
                  "--full for the six-node loop"),
     "optim": "Adam's fused kernel against the plain loop: DQN update and reward-model training (a minute)",
