@@ -37,6 +37,19 @@ def _files() -> set[str]:
     return {p.name for p in SHM.iterdir() if p.name.startswith(("fastrtps_", "fast_datasharing", "sem.fastrtps_"))}
 
 
+def _held(files: set[str]) -> set[str]:
+    """Of the files that came while a participant started, those it holds: every exclusive lock
+    (``_el``) it took, and the segment or port, and a port's mutex, of each. A participant that
+    writes to a port can create that port's file and mutex without holding its lock, and whose
+    they are then depends on the other participants on the host. One full run failed on that:
+    a port file and its mutex (``fastrtps_port7003``) that had come while the live participant
+    started were removed by the clean after the other one's death. Which process held that
+    port's lock was not recorded; if it was the live one, this check still fails."""
+    locked = {f[: -len("_el")] for f in files if f.endswith("_el")}
+    return {f for f in files
+            if f.endswith("_el") or f in locked or (f.startswith("sem.") and f[4:].removesuffix("_mutex") in locked)}
+
+
 @pytest.mark.skipif(not SHM.is_dir(), reason="no /dev/shm")
 def test_a_killed_participants_shared_memory_is_removed_and_a_live_ones_kept(ros_env) -> None:
     from seqrank_ros.shared_memory import clean_zombies
@@ -45,7 +58,7 @@ def test_a_killed_participants_shared_memory_is_removed_and_a_live_ones_kept(ros
     live = _start(ros_env, "shm_live")
     try:
         with_live = _files()
-        live_files = with_live - before
+        live_files = _held(with_live - before)
         killed = _start(ros_env, "shm_killed")
         killed_files = _files() - with_live
         os.kill(killed.pid, signal.SIGKILL)
