@@ -207,6 +207,7 @@ def node_slices(pushes: int, seed: int) -> dict[str, float]:
         arm, dt = env.arm, env.arm.timestep
         tick, burst = max(1, round(cfg.fast_tick / dt)), round(cfg.fast_burst / dt)
         wall = sim_s = 0.0
+        done = 0  # pushes stepped (an unreachable plan is skipped)
         for i in range(pushes):
             if i % 10 == 9:
                 env.reset()
@@ -224,9 +225,10 @@ def node_slices(pushes: int, seed: int) -> dict[str, float]:
                     arm.step(n)
             wall += time.perf_counter() - t0
             sim_s += arm.time - s0
+            done += 1
             env._observe()
-        out[f"{mode}_ms_per_push"] = 1e3 * wall / pushes
-        out[f"{mode}_sim_s_per_push"] = sim_s / pushes
+        out[f"{mode}_ms_per_push"] = 1e3 * wall / max(done, 1)
+        out[f"{mode}_sim_s_per_push"] = sim_s / max(done, 1)
         out[f"{mode}_ms_per_sim_s"] = 1e3 * wall / sim_s
     return out
 
