@@ -196,16 +196,16 @@ def node_slices(pushes: int, seed: int) -> dict[str, float]:
     at rest). Only the stepping is timed; planning, observing and resets are not."""
     sys.path.insert(0, str(REPO / "ros2_ws" / "src" / "seqrank_ros"))
     from seqrank_core.ik import UnreachableError
-    from seqrank_ros.nodes.sim_node import SimNodeConfig, slice_steps
+    from seqrank_ros.nodes.sim_node import SimNodeConfig, slice_lengths, slice_steps
 
-    cfg = SimNodeConfig()
+    cfg = SimNodeConfig(real_time_factor=0.0)  # as fast as possible: the bursts
     out: dict[str, float] = {}
     for mode in ("execute", "node"):
         env = make_env(seed=seed)
         rng = np.random.default_rng(seed)
         env.reset(seed=seed)
         arm, dt = env.arm, env.arm.timestep
-        tick, burst = max(1, round(cfg.fast_tick / dt)), round(cfg.fast_burst / dt)
+        tick, burst = slice_lengths(cfg, dt)
         wall = sim_s = 0.0
         done = 0  # pushes stepped (an unreachable plan is skipped)
         for i in range(pushes):
@@ -221,7 +221,7 @@ def node_slices(pushes: int, seed: int) -> dict[str, float]:
                 arm.execute(traj, settle_time=env.config.settle_time)
             else:
                 arm.set_trajectory(traj.t, traj.q, traj.qd)
-                while (n := slice_steps(arm.follower, arm.time, tick, max(tick, burst), cfg.fast_burst, dt)) > tick:
+                while (n := slice_steps(arm.follower, arm.time, tick, burst, cfg.fast_burst, dt)) > tick:
                     arm.step(n)
             wall += time.perf_counter() - t0
             sim_s += arm.time - s0

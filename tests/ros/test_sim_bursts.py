@@ -37,6 +37,17 @@ def test_a_slice_is_a_burst_while_a_trajectory_runs_and_for_the_hold_after_it() 
     assert slice_steps(follower, 5.5, tick, tick, hold, dt) == tick
 
 
+def test_slice_lengths_are_ticks_at_real_time_and_bursts_as_fast_as_possible() -> None:
+    from seqrank_ros.nodes.sim_node import SimNodeConfig, slice_lengths
+
+    dt = 0.004
+    assert slice_lengths(SimNodeConfig(real_time_factor=1.0), dt) == (1, 1)  # 250 Hz /clock: 4 ms
+    assert slice_lengths(SimNodeConfig(real_time_factor=2.0, clock_rate=125.0), dt) == (2, 2)
+    assert slice_lengths(SimNodeConfig(real_time_factor=0.0), dt) == (10, 125)  # 40 ms ticks, 0.5 s bursts
+    assert slice_lengths(SimNodeConfig(real_time_factor=0.0, fast_burst=0.0), dt) == (10, 10)  # bursts off
+    assert slice_lengths(SimNodeConfig(real_time_factor=0.0, fast_burst=0.02), dt) == (10, 10)  # at least a tick
+
+
 def test_fast_burst_is_bounded() -> None:
     from seqrank_ros.nodes.sim_node import SimNodeConfig
 

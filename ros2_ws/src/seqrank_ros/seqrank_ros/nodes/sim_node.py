@@ -106,6 +106,16 @@ class SimNodeConfig:
                 raise ValueError(f"{name} must be in (0, 2000] Hz, got {value}")
 
 
+def slice_lengths(config: SimNodeConfig, dt: float) -> tuple[int, int]:
+    """Physics steps (of ``dt`` s) of the sim loop's tick and of its burst under ``config``: a tick
+    is one /clock period at real time and ``fast_tick`` as fast as possible, where a push's
+    trajectory and its settling go in bursts of ``fast_burst`` (at least a tick; a tick long at
+    a real-time factor > 0)."""
+    fast = config.real_time_factor == 0.0
+    tick = max(1, int(round((config.fast_tick if fast else 1.0 / config.clock_rate) / dt)))
+    return tick, max(tick, int(round(config.fast_burst / dt))) if fast else tick
+
+
 def slice_steps(follower, now: float, tick_steps: int, burst_steps: int, hold: float, dt: float) -> int:
     """Physics steps (of ``dt`` s) of the sim loop's next slice at sim time ``now``: a burst while
     the follower's trajectory runs and until ``hold`` seconds after its last point, else a tick.
@@ -245,14 +255,10 @@ class SimNode(Node):
 
     def _physics(self) -> None:
         dt = self.arm.timestep
-        # A tick is one /clock period at real time; as fast as possible, a longer slice of
-        # physics per tick lets SimArm sample the trajectory for many steps at once.
-        tick = self.config.fast_tick if self.config.real_time_factor == 0.0 else 1.0 / self.config.clock_rate
-        steps_per_tick = max(1, int(round(tick / dt)))
-        # As fast as possible, a push's trajectory and its settling go in bursts (fast_burst).
+        # As fast as possible, a longer slice of physics per tick lets SimArm sample the
+        # trajectory for many steps at once, and a push goes in bursts (fast_burst).
+        steps_per_tick, burst_steps = slice_lengths(self.config, dt)
         burst_hold = self.config.fast_burst
-        burst_steps = (max(steps_per_tick, int(round(burst_hold / dt)))
-                       if self.config.real_time_factor == 0.0 else steps_per_tick)
         state_period = 1.0 / self.config.joint_state_rate
         # As fast as possible, the sim outruns real time many times over; publishing /clock and
         # the state topics at their sim-time rates would flood every subscriber (and the 2 cores
