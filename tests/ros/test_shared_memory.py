@@ -85,3 +85,51 @@ def test_without_the_tool_nothing_happens(monkeypatch) -> None:
 
     monkeypatch.setattr(shared_memory, "_fastdds", lambda: None)
     assert shared_memory.clean_zombies() is None
+
+
+@pytest.mark.skipif(not SHM.is_dir(), reason="no /dev/shm")
+def test_nodes_stopped_cleanly_take_their_shared_memory_with_them(ros_env, tmp_path) -> None:
+    """The motion node (an action server) and the policy node (an action client and a thread of
+    its own), stopped with SIGINT as the launcher stops them, exit 0 and leave none of their
+    shared memory: ``node_utils._finish`` releases the executor, the actions and the node, in that
+    order, before the process ends at once. Before, each stop left the process's segment, its
+    port and their locks (`seqrank up`'s launcher found 10 segments to clean after six nodes)."""
+    from rclpy.action import ActionClient
+    from std_srvs.srv import Trigger
+
+    from seqrank_interfaces.action import Push
+    from seqrank_ros import names
+    from tests.ros.suite import Probe
+
+    env = {**ros_env, "SEQRANK_DATA_DIR": str(tmp_path / "data")}
+    probe = Probe("shm_clean_exit_probe")
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        before = _files()
+        for module in ("motion_node", "policy_node"):
+            procs[module] = subprocess.Popen([sys.executable, "-m", f"seqrank_ros.nodes.{module}"], env=env,
+                                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        # Both up, their entities made, before the signal (one that lands while rclpy starts is
+        # another matter): the action server answers discovery, the policy's service too.
+        push = ActionClient(probe.node, Push, names.PUSH_ACTION)
+        assert push.wait_for_server(timeout_sec=60.0), "the motion node's action server did not come"
+        start = probe.node.create_client(Trigger, names.START_EPISODE)
+        assert start.wait_for_service(timeout_sec=60.0), "the policy node's service did not come"
+        theirs = _held(_files() - before)
+        assert theirs, "the nodes made no shared memory: is SHM transport on?"
+        for proc in procs.values():
+            proc.send_signal(signal.SIGINT)
+        for module, proc in procs.items():
+            _, err = proc.communicate(timeout=30)
+            assert proc.returncode == 0, f"{module} exited {proc.returncode}: {err[-2000:]}"
+            assert "Traceback" not in err, f"{module} stopped with a traceback: {err[-2000:]}"
+        # Their segments and every lock they held are gone. A port's file (and mutex) stays
+        # while another participant that wrote to it holds it open (the probe here).
+        left = {f for f in theirs & _files() if f.endswith("_el") or "_port" not in f}
+        assert not left, f"the stopped nodes left their shared memory: {sorted(left)}"
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=30)
+        probe.close()

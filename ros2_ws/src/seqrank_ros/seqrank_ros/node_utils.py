@@ -301,7 +301,7 @@ def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | No
     if drain_s > 0:
         return end_node_process(factory, _run_draining(factory, threads, args, drain_s, executor))
     rclpy.init(args=args if args is not None else sys.argv)
-    node = None
+    node = spinner = None
     try:
         node = factory()
         spinner = make_executor(executor, threads)
@@ -313,7 +313,7 @@ def run_node(factory: Callable[[], Node], threads: int = 1, args: list[str] | No
         if not stopped_by_signal(exc):
             raise
     finally:
-        _finish(node)
+        _finish(node, spinner)
     return end_node_process(factory, 0)
 
 
@@ -339,7 +339,24 @@ def end_node_process(factory: Callable[[], Node], code: int) -> int:
     os._exit(code)
 
 
-def _finish(node: Node | None) -> None:
+#: Seconds a stopping node process gives its executor's callbacks in flight to finish
+#: (``Executor.shutdown``) before it destroys the node.
+EXECUTOR_SHUTDOWN_S = 2.0
+
+
+def _finish(node: Node | None, executor=None) -> None:
+    """Close the node (its threads, its files), then release what it holds in the middleware:
+    the executor first, then the node, then rclpy.
+
+    The executor is shut down before the node is destroyed, and the node's action servers and
+    clients are destroyed with it: while the executor still holds the node's entities, or an
+    action server or client (which rclpy's ``destroy_node`` leaves) still holds the node,
+    destroying the node only defers it, Fast DDS's participant is never deleted, and the process
+    that then ends at once (:func:`end_node_process`) left its shared-memory segment and port in
+    /dev/shm on every clean stop (10 segments after one `seqrank up`, removed only by the
+    launcher's ``fastdds shm clean``; still 4 with the executor shut down first, and the motion and
+    policy nodes, each alone, still left theirs). Released in this order, the participant goes
+    and takes them (0 after `seqrank up` with the console)."""
     if node is not None:
         close = getattr(node, "close", None)
         if close is not None:
@@ -347,7 +364,15 @@ def _finish(node: Node | None) -> None:
     # From here on nothing is lost by ending the process: a middleware deadlock in the
     # teardown below must not leave it hanging (arm_exit_watchdog).
     arm_exit_watchdog()
+    if executor is not None:
+        executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_S)
     if node is not None:
+        # rclpy's destroy_node leaves the node's waitables (action servers and clients), and
+        # each keeps the node, so the participant, alive as well.
+        for waitable in list(node.waitables):
+            destroy = getattr(waitable, "destroy", None)
+            if destroy is not None:
+                destroy()
         node.destroy_node()
     shutdown_rclpy()
 
@@ -374,7 +399,7 @@ def _run_draining(factory: Callable[[], Node], threads: int, args: list[str] | N
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    node = executor = None
     try:
         node = factory()
         executor = make_executor(kind, threads)
@@ -397,7 +422,7 @@ def _run_draining(factory: Callable[[], Node], threads: int, args: list[str] | N
             raise
     finally:
         try:
-            _finish(node)
+            _finish(node, executor)
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)

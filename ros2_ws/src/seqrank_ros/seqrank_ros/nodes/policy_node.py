@@ -306,9 +306,22 @@ class PolicyNode(Node):
         self.get_logger().info(f"reward model v{msg.version}: relabelled {len(self.agent.buffer)} transitions")
 
     def _run(self, arm: _Arm) -> None:
-        if not arm.push.wait_for_server(timeout_sec=60.0):
-            self.get_logger().error(f"no {arm.name(names.PUSH_ACTION)} action server after 60 s")
-            return
+        # Waited for a second at a time, so that a stop (Ctrl-C before the motion node came)
+        # ends the wait; rclpy's signal handler may have shut the context down already, and the
+        # next look then raises: a stop, not an error.
+        try:
+            for _ in range(60):
+                if self._stop.is_set():
+                    return
+                if arm.push.wait_for_server(timeout_sec=1.0):
+                    break
+            else:
+                self.get_logger().error(f"no {arm.name(names.PUSH_ACTION)} action server after 60 s")
+                return
+        except RuntimeError:  # RCLError: the context is shut down
+            if self._stop.is_set() or not self.context.ok():
+                return
+            raise
         while not self._stop.is_set():
             if self.config.max_steps and self.total_steps >= self.config.max_steps:
                 self._learn_due(arm)  # the last transition's (as `seqrank train` ends)
